@@ -1,16 +1,19 @@
 """The calibration fit on synthetic data from a sensor model with known noise."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from tests.conftest import make_points
+from visnav_lab.bench_calib import between_error, between_nodes_truth
 from visnav_lab.calib.basis import n_coeffs
 from visnav_lab.calib.fit import CalibrationData, FitOptions, fit_calibration
 from visnav_lab.errors import VisnavError
 from visnav_lab.geometry import beacon_direction
 from visnav_lab.rig import load_rig
 from visnav_lab.sensor_model import SensorModel
-from visnav_lab.synthetic import grid_points
+from visnav_lab.session import read_session
 
 GEOM = load_rig().geometry
 MODEL = SensorModel()  # whatever the virtual lab's default sensor is
@@ -36,12 +39,7 @@ def fitted_plain(points_2deg):
 def between_nodes(model=MODEL):
     """Noise-free truth from the sensor model and the geometry at gimbal points no fit saw: the 2-deg
     grid shifted by 1 deg in roll and pitch, i.e. midway between the nodes in both axes."""
-    roll, pitch = grid_points((-49, 49, 2), (-49, 49, 2))
-    d = beacon_direction(GEOM.beacon_m, GEOM.sensor_m, np.radians(roll), np.radians(pitch), 0.0)
-    vx, vy, _ = model.ideal_response(d)
-    gx, gy, _ = GEOM.ideal_points(roll, pitch, 0 * roll)
-    lit = np.isfinite(vx)
-    return vx[lit], vy[lit], gx[lit], gy[lit], d[lit]
+    return between_nodes_truth(2.0, model, GEOM)
 
 
 @pytest.fixture(scope="module")
@@ -61,24 +59,16 @@ def fitted_analytic():
 
 
 def truth_rms(result, order, heldout):
-    vx, vy, gx, gy, _ = heldout
-    model = result.model(order)
-    inside = model.in_domain(vx, vy)
-    x, y = model.xy(vx[inside], vy[inside])
-    return np.sqrt(np.mean((x - gx[inside]) ** 2 + (y - gy[inside]) ** 2) / 2)
+    return between_error(result, order, heldout)[0]
 
 
 def truth_max(result, order, heldout):
-    vx, vy, gx, gy, _ = heldout
-    model = result.model(order)
-    inside = model.in_domain(vx, vy)
-    x, y = model.xy(vx[inside], vy[inside])
-    return float(np.max(np.hypot(x - gx[inside], y - gy[inside])))
+    return between_error(result, order, heldout)[1]
 
 
 def noise_in_metres(result, heldout, rng, sensor=MODEL):
     """Per-point noise of the averaged voltages, mapped to metres through the fitted map."""
-    _, _, _, _, d = heldout
+    d = heldout.direction
     vx0, vy0, _ = sensor.ideal_response(d)
     vx, vy, _ = sensor.sample(d, rng, 10)
     model = result.model()
@@ -169,6 +159,53 @@ def test_the_forced_order_verdict_judges_the_error_beyond_the_noise(fitted, held
     ok, text = fitted.order_verdict(15)
     assert not ok and "NOT USABLE AS ASKED" in text and "beyond the measurement noise" in text
     assert f"noise {fitted.noise_m * 1e6:.3g} um" in text
+
+
+PAPER_2DEG = Path(__file__).resolve().parents[1] / "fixtures/sessions/paper_2deg.h5"
+
+
+@pytest.fixture(scope="module")
+def golden_session_fit():
+    """The golden example's session (2-deg grid) fitted with the defaults, and its between-node truth."""
+    session = read_session(PAPER_2DEG)
+    geom = session.rig.geometry
+    res = fit_calibration(CalibrationData.from_points(session.points, geom), geom.focal_length_m, FitOptions())
+    return res, between_nodes_truth(2.0, MODEL, geom)
+
+
+@pytest.fixture(scope="module")
+def fitted_1deg():
+    """The paper's 1-degree grid (6,635 lit points) fitted with the defaults, and its between-node truth."""
+    return fit(make_points(step=1.0)), between_nodes_truth(1.0, MODEL, GEOM)
+
+
+def verdict_disagreements(result, truth) -> list[str]:
+    """Orders whose verdict contradicts the true between-node ratio where that ratio is clearly on one side
+    of 2x: usable (ok) above 2.3x, not usable below 1.7x."""
+    true = {o: truth_rms(result, o, truth) for o in result.orders}
+    best = min(true.values())
+    wrong = []
+    for o in result.orders:
+        ok, text = result.order_verdict(o)
+        ratio = true[o] / best
+        if (ratio > 2.3 and ok) or (ratio < 1.7 and not ok):
+            wrong.append(f"order {o}: {ratio:.2f} x true, verdict: {text}")
+    return wrong
+
+
+@pytest.mark.parametrize("case", ["golden_session_fit", "fitted_1deg"])
+def test_the_forced_order_verdict_agrees_with_the_true_between_node_ratio(case, request):
+    """Issue 12 item 3: at every order, the verdict agrees with the true between-node ratio to the best
+    order wherever that ratio is clearly on one side of 2x.  The old verdict (the excess sqrt(CV^2 -
+    noise^2) over the best's) read low near 2x: the folds' fits (80 % of the points, predicting nodes they
+    did not see) inflate the variance-limited best order's error most; paper_2deg.h5's order 20, 2.33x
+    true, read 1.98x "usable", and the 1-deg grid's order 26, 2.36x true, 1.86x."""
+    res, truth = request.getfixturevalue(case)
+    assert verdict_disagreements(res, truth) == []
+    if case == "golden_session_fit":
+        assert truth_rms(res, 20, truth) > 2.2 * min(truth_rms(res, o, truth) for o in res.orders)
+        ok, text = res.order_verdict(20)  # not called plainly usable
+        assert not ok and "USABLE AS ASKED" in text and "one standard error over the folds" in text
 
 
 def test_gross_outliers_are_found_and_reported(points_2deg, rng):

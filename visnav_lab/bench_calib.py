@@ -19,7 +19,7 @@ import operator
 import subprocess
 import sys
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -144,28 +144,39 @@ def bench_fit_memory() -> dict:
     }
 
 
-def _between_nodes_truth(step: float = 1.0, sensor=None):
+class BetweenNodes(NamedTuple):
+    """Noise-free truth at gimbal points midway between a grid's nodes (``between_nodes_truth``)."""
+
+    vx: np.ndarray
+    vy: np.ndarray
+    gx: np.ndarray
+    gy: np.ndarray
+    direction: np.ndarray  # the beacon's focal-frame direction at each point
+
+
+def between_nodes_truth(step: float = 1.0, sensor=None, geometry=None) -> BetweenNodes:
     """Noise-free (Vx, Vy) and ideal (x, y) midway between the nodes of the paper's grid (shifted by half a
-    step in roll and pitch): the virtual lab's sensor model and the rig geometry, not a fit's model."""
+    step in roll and pitch): the virtual lab's sensor model (``sensor``, default ``SensorModel()``) and the
+    rig geometry (default the paper rig's), not a fit's model; lit points only."""
     from visnav_lab.geometry import beacon_direction
     from visnav_lab.sensor_model import SensorModel
 
-    rig = load_rig()
-    g = rig.geometry
+    g = geometry or load_rig().geometry
     roll, pitch = grid_points((-50 + step / 2, 50 - step / 2, step), (-50 + step / 2, 50 - step / 2, step))
     d = beacon_direction(g.beacon_m, g.sensor_m, np.radians(roll), np.radians(pitch), 0.0)
     vx, vy, _ = (sensor or SensorModel()).ideal_response(d)
     gx, gy, _ = g.ideal_points(roll, pitch, 0 * roll)
     lit = np.isfinite(vx)
-    return vx[lit], vy[lit], gx[lit], gy[lit]
+    return BetweenNodes(vx[lit], vy[lit], gx[lit], gy[lit], d[lit])
 
 
-def _between_error(result, order: int, truth) -> tuple[float, float]:
-    vx, vy, gx, gy = truth
+def between_error(result, order: int, truth: BetweenNodes) -> tuple[float, float]:
+    """``result``'s order-``order`` error at the between-node truth inside its domain: rms per axis
+    (sqrt(mean(dx^2 + dy^2) / 2)) and max |e|, metres."""
     model = result.model(order)
-    inside = model.in_domain(vx, vy)
-    x, y = model.xy(vx[inside], vy[inside])
-    e = np.hypot(x - gx[inside], y - gy[inside])
+    inside = model.in_domain(truth.vx, truth.vy)
+    x, y = model.xy(truth.vx[inside], truth.vy[inside])
+    e = np.hypot(x - truth.gx[inside], y - truth.gy[inside])
     return float(np.sqrt(np.mean(e**2) / 2)), float(e.max())
 
 
@@ -180,7 +191,7 @@ def bench_high_orders(step: float = 1.0, top: int = 40, sensor=None) -> dict:
     roll, pitch = grid_points((-50, 50, step), (-50, 50, step))
     kw = {} if sensor is None else {"model": sensor}
     data = CalibrationData.from_points(simulate_points(rig.geometry, roll, pitch, **kw), rig.geometry)
-    truth = _between_nodes_truth(step, sensor)
+    truth = between_nodes_truth(step, sensor)
     fits, seconds = {}, {}
     for name, mu in (("ridge only", 0.0), ("roughness by CV", None)):
         t = time.process_time()
@@ -189,8 +200,8 @@ def bench_high_orders(step: float = 1.0, top: int = 40, sensor=None) -> dict:
     plain, remedy = fits["ridge only"], fits["roughness by CV"]
     rows = []
     for order in remedy.orders:
-        p_rms, p_max = _between_error(plain, order, truth)
-        r_rms, r_max = _between_error(remedy, order, truth)
+        p_rms, p_max = between_error(plain, order, truth)
+        r_rms, r_max = between_error(remedy, order, truth)
         s = remedy.stats_of(order)
         rows.append({"order": order, "plain_rms_m": p_rms, "plain_max_m": p_max, "remedy_rms_m": r_rms,
                      "remedy_max_m": r_max, "roughness": s.roughness, "effective_dof": s.effective_dof,

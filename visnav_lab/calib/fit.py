@@ -95,6 +95,12 @@ class FitOptions:
         return cls(orders=tuple(orders), cap_orders=False, **fields)
 
     @property
+    def roughness_grid(self) -> list[float]:
+        """The roughness weights cross-validation scores: ``ROUGHNESS_GRID`` (``--roughness auto``), else 0
+        and the given mu (the unregularised curve is always scored, to report the remedy's effect)."""
+        return list(ROUGHNESS_GRID) if self.roughness is None else sorted({0.0, float(self.roughness)})
+
+    @property
     def orders_arg(self) -> tuple[int, int] | None:
         """The ``--orders`` that makes these options again (None: the default, capped)."""
         return None if self.capping() and self.orders == DEFAULT_ORDERS else self.orders
@@ -163,42 +169,93 @@ class FitResult:
     orders_note: str = ""  # set when the order range was capped, or an explicit one exceeds what the data support
     cv_not_scored: dict[str, int] = field(default_factory=dict)  # held-out points the folds' own rules dropped
     noise_m: float = math.nan  # measurement noise per axis in metres from the sample variances (weights.noise_rms_m)
+    cv_train_points: float = math.nan  # mean training points per cross-validation fold (FitResult.error_estimate_m)
     _domain: Domain | None = field(default=None, repr=False, compare=False)
 
     def excess_m(self, s: OrderStats) -> float:
-        """``s``'s CV RMS in excess of the measurement noise, sqrt(max(CV^2 - noise^2, 0)) (NaN: noise unknown)."""
+        """``s``'s CV RMS in excess of the measurement noise, sqrt(max(CV^2 - noise^2, 0)) (NaN: noise unknown):
+        the error of the folds' fits at the nodes they did not see."""
         return math.sqrt(max(s.cv_rms_m**2 - self.noise_m**2, 0.0)) if np.isfinite(self.noise_m) else math.nan
 
+    def error_estimate_m(self, s: OrderStats) -> tuple[float, float]:
+        """The error of the full fit at ``s``'s order estimated from the cross-validation, and its standard
+        error over the folds (NaN, NaN: noise unknown).
+
+        The excess sqrt(CV^2 - noise^2) is the error of fits on a training fold (about (K-1)/K of the n
+        points) at the nodes they did not see.  Its noise-driven part, for a fit with p effective degrees
+        of freedom, is about noise^2 p / (n_t - p) there (the variance of a linear fit at a new point),
+        and the full fit's between the nodes about noise^2 p / n (its in-sample variance); the difference
+        grows with p, so the excess inflates the best (high-p, variance-limited) order's error more than a
+        truncation-limited one's, and the ratio read low near the threshold (paper_2deg.h5: order 20 read
+        1.98x against 2.33x true).  The estimate exchanges the one for the other:
+        sqrt(max(CV^2 - noise^2 - noise^2 (p / (n_t - p) - p / n), 0))."""
+        if not np.isfinite(self.noise_m):
+            return math.nan, math.nan
+        n = float(self.selection.keep.sum())
+        n_t = self.cv_train_points if np.isfinite(self.cv_train_points) else n * (self.options.folds - 1) / self.options.folds
+        p = min(float(s.effective_dof), 0.95 * n_t)
+        extra = self.noise_m**2 * (p / (n_t - p) - p / n)
+        e2 = s.cv_rms_m**2 - self.noise_m**2 - extra
+        e = math.sqrt(max(e2, 0.0))
+        # d(e^2) = 2 CV d(CV): one standard error of the CV RMS carried to the estimate
+        se = s.cv_rms_m * s.cv_se_m / e if e > 0 and np.isfinite(s.cv_se_m) else math.nan
+        return e, se
+
+    def verdict_ratio(self, order: int | None = None) -> tuple[float, float, float, OrderStats, bool]:
+        """``order``'s estimated error over the best order's (``error_estimate_m``), the range one standard
+        error over the folds either way gives (errors of the two added in quadrature), the best order, and
+        whether the ratio is of error estimates beyond the noise (False: plain CV RMS values, no noise known)."""
+        s = self.stats_of(order)
+        est = {t.order: self.error_estimate_m(t) for t in self.stats}
+        finite = [t for t in self.stats if np.isfinite(est[t.order][0]) and est[t.order][0] > 0]
+        if finite:
+            best = min(finite, key=lambda t: t.cv_rms_m)  # the CV's best order (its estimate is the least noisy)
+            (e_s, se_s), (e_b, se_b) = est[s.order], est[best.order]
+            ratio = e_s / e_b
+            rel = math.hypot(se_s / e_s if e_s > 0 and np.isfinite(se_s) else 0.0,
+                             se_b / e_b if np.isfinite(se_b) else 0.0)
+            return ratio, ratio * (1 - rel), ratio * (1 + rel), best, True
+        best = min(self.stats, key=lambda t: (t.cv_rms_m if np.isfinite(t.cv_rms_m) else np.inf))
+        ratio = s.cv_rms_m / best.cv_rms_m if best.cv_rms_m > 0 else np.inf
+        rel = math.hypot(*(t.cv_se_m / t.cv_rms_m if np.isfinite(t.cv_se_m) and t.cv_rms_m > 0 else 0.0
+                           for t in (s, best)))
+        return ratio, ratio * (1 - rel), ratio * (1 + rel), best, False
+
     def order_verdict(self, order: int | None = None) -> tuple[bool, str]:
-        """Whether ``order``'s held-out error beyond the measurement noise is within ``USABLE_RATIO`` (2x) of
-        the best order's, and the sentence that says so plainly and says what was compared.
+        """Whether ``order``'s error is within ``USABLE_RATIO`` (2x) of the best order's, and the sentence that
+        says so plainly, what was compared and how sure it is.
 
         A CV RMS contains the noise of the held-out points (~2.5 um on the paper grid) whatever the fit, so
-        a ratio of CV RMS values calls truncation-limited orders usable; the excess sqrt(CV^2 - noise^2),
-        with the noise from the sample variances (``noise_m``), is what the fit itself adds.  Without sample
-        variances the ratio of CV RMS values is used and the sentence says so."""
+        a ratio of CV RMS values calls truncation-limited orders usable; the verdict compares the full fit's
+        error estimated from the CV RMS beyond the noise (``error_estimate_m``, the noise from the sample
+        variances, ``noise_m``).  It is usable only when the whole range of one standard error over the
+        folds is within 2x: a range reaching past 2x says plainly that the order may exceed it.  Without
+        sample variances the ratio of CV RMS values is used and the sentence says so."""
         s = self.stats_of(order)
-        best = min(self.stats, key=lambda t: (t.cv_rms_m if np.isfinite(t.cv_rms_m) else np.inf))
-        ex_s, ex_b = self.excess_m(s), self.excess_m(best)
-        if np.isfinite(ex_b) and ex_b > 0:
-            ratio = ex_s / ex_b
-            what = (f"{ratio:.2f} x the best order's error beyond the measurement noise (sqrt(CV^2 - noise^2) "
-                    f"with the noise {self.noise_m * 1e6:.3g} um from the sample variances: {ex_s * 1e6:.3g} um "
-                    f"against {ex_b * 1e6:.3g} um at order {best.order}, CV RMS {best.cv_rms_m * 1e6:.3g} um)")
+        ratio, lo, hi, best, beyond = self.verdict_ratio(order)
+        span = f"{ratio:.2f} x (one standard error over the folds: {lo:.2f}-{hi:.2f} x)"
+        if beyond:
+            e_s, e_b = self.error_estimate_m(s)[0], self.error_estimate_m(best)[0]
+            what = (f"{span} the best order's error estimated from the CV RMS beyond the measurement noise "
+                    f"(sqrt(CV^2 - noise^2) with the noise {self.noise_m * 1e6:.3g} um from the sample variances, "
+                    f"the fold fits' extra variance exchanged for the full fit's: {e_s * 1e6:.3g} um against "
+                    f"{e_b * 1e6:.3g} um at order {best.order}, CV RMS {best.cv_rms_m * 1e6:.3g} um)")
         else:
-            ratio = s.cv_rms_m / best.cv_rms_m if best.cv_rms_m > 0 else np.inf
             why = "no sample variances" if not np.isfinite(self.noise_m) else "the best order is at the noise"
-            what = (f"{ratio:.2f} x the best order's CV RMS ({best.order}: {best.cv_rms_m * 1e6:.3g} um), a ratio of "
+            what = (f"{span} the best order's CV RMS ({best.order}: {best.cv_rms_m * 1e6:.3g} um), a ratio of "
                     f"CV RMS values that include the measurement noise ({why}), so it understates the fit's own error")
         remedy = (f"roughness mu {s.roughness:.3g} chosen by cross-validation, {s.effective_dof:.0f} effective "
                   f"degrees of freedom of {s.n_coeffs}; without it {s.cv_rms_plain_m * 1e6:.3g} um"
                   if s.roughness > 0 else "no roughness penalty (cross-validation chose none)")
         text = f"order {s.order}: CV RMS {s.cv_rms_m * 1e6:.3g} um, {what}; {remedy}"
-        ok = bool(ratio <= USABLE_RATIO)
-        if not ok:
+        advice = f"use --order auto or --order {best.order}"
+        if ratio > USABLE_RATIO:
             text += (f". NOT USABLE AS ASKED: the remedy does not bring order {s.order} within "
-                     f"{USABLE_RATIO:g} x the best order's held-out error; use --order auto or --order {best.order}")
-        return ok, text
+                     f"{USABLE_RATIO:g} x the best order's held-out error; {advice}")
+        elif hi > USABLE_RATIO:
+            text += (f". MAY NOT BE USABLE AS ASKED: order {s.order}'s error may exceed {USABLE_RATIO:g} x the "
+                     f"best order's (the range reaches {hi:.2f} x); {advice}")
+        return bool(hi <= USABLE_RATIO), text
 
     def stats_of(self, order: int | None = None) -> OrderStats:
         """The statistics of ``order`` (default the chosen one)."""
@@ -465,9 +522,7 @@ def fit_calibration(
                           f"choose --order {hi} or lower")
     need = n_coeffs(hi)
     orders = list(range(lo, hi + 1))
-    grid = list(ROUGHNESS_GRID) if options.roughness is None else [float(options.roughness)]
-    if 0.0 not in grid:
-        grid = [0.0] + grid  # the unregularised curve is always scored, to report the remedy's effect
+    grid = options.roughness_grid
 
     # Cross-validation with the selection decided inside each fold (its training points only).
     say("selecting points inside each cross-validation fold")
@@ -562,6 +617,7 @@ def fit_calibration(
         options=options,
         orders_note=note,
         cv_not_scored=cv.not_scored,
+        cv_train_points=float(np.mean([len(f.train) for f in fold_sel])),
         noise_m=noise_rms_m(None if data.variance is None else data.variance[keep], data.vx[keep], data.vy[keep],
                             data.gx[keep], data.gy[keep]),
     )

@@ -61,20 +61,13 @@ def remedy_html(result: FitResult) -> str:
     ok, verdict = result.order_verdict()
     s = result.stats_of()
     text = (f"roughness penalty at order {s.order}: &mu; = {fmt_sig(s.roughness, 3)} chosen by cross-validation "
-            f"from {esc(', '.join(f'{m:g}' for m in roughness_grid(result)))} (0 = none), "
+            f"from {esc(', '.join(f'{m:g}' for m in result.options.roughness_grid))} (0 = none), "
             f"{fmt_sig(s.effective_dof, 3)} effective degrees of freedom per axis of {fmt_int(s.n_coeffs)}")
     if result.options.order is None:
         return f"<li>{text}</li>"
     cls = "" if ok else ' class="warning"'
     said = esc(verdict.split(": ", 1)[1])  # the verdict's own words (what was compared: FitResult.order_verdict)
     return f"<li{cls}>{text}; <b>--order {s.order}: {said}</b></li>"
-
-
-def roughness_grid(result: FitResult) -> list[float]:
-    from visnav_lab.calib.fit import ROUGHNESS_GRID
-
-    mu = result.options.roughness
-    return list(ROUGHNESS_GRID) if mu is None else sorted({0.0, float(mu)})
 
 
 OTSU_RULE = re.compile(r"Otsu split of log10\(sum\): dark mean (\S+), lit mean (\S+), between-class share (\S+)")
