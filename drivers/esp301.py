@@ -214,13 +214,7 @@ class Esp301(Instrument):
         """Send one query line and parse its reply (CR LF stripped); retried on timeout or a malformed reply."""
         line = command.encode("ascii") + b"\r"
 
-        tries = [0]
-
         def once() -> Any:
-            tries[0] += 1
-            if tries[0] > 1:
-                self.recoveries["query retried"] += 1
-                self.resync()
             reply = self.transport.query_line(line, b"\r\n", command=command)
             try:
                 text = reply.decode("ascii").strip()
@@ -231,9 +225,13 @@ class Esp301(Instrument):
                 detail = exc.detail if isinstance(exc, ProtocolError) else f"malformed reply {reply!r}"
                 raise ProtocolError(detail, port=self.transport.label, command=command) from None
 
+        def before_retry(attempt: int, error: BaseException) -> None:
+            self.recoveries["query retried"] += 1
+            self.resync()
+
         return with_retries(once, attempts=self.retries + 1, backoff_s=self.transport.backoff_s,
                             retry_on=(DeviceTimeout, ProtocolError), log=self.transport.log,
-                            what=f"{self.transport.label} {command!r}")
+                            what=f"{self.transport.label} {command!r}", before_retry=before_retry)
 
     def resync(self) -> None:
         """End any partial line the controller holds (bare CR) and discard what it answers."""

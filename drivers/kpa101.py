@@ -27,10 +27,10 @@ from dataclasses import dataclass
 
 from drivers import apt
 from drivers.apt import AptDecoder, AptMessage, long_message, short_message
-from drivers.errors import DeviceTimeout, DriverError, ProtocolError
+from drivers.errors import DeviceTimeout, ProtocolError
 from drivers.instrument import Instrument
 from drivers.psd_signals import PsdReading
-from drivers.transport import LineSettings
+from drivers.transport import LineSettings, with_retries
 
 DIFF_FULL_SCALE_V = 10.0
 SUM_FULL_SCALE_V = 20.0
@@ -267,31 +267,30 @@ class Kpa101(Instrument):
         Each attempt starts from an empty input buffer, so a reply cut short by a
         lost byte cannot be completed by the next one. APT has no checksum: a reply
         followed by stray bytes (a byte inserted into it) is distrusted and the
-        request repeated; after ``retries`` repeats the last error is raised.
+        request repeated; after ``retries`` repeats the last error is raised.  A retry after an
+        unanswered request first flushes the device's parser (``flush_device_parser``).
         """
-        last: DriverError | None = None
-        for attempt in range(self.retries + 1):
-            if attempt:
-                self.recoveries["request retried"] += 1
-            if attempt and isinstance(last, DeviceTimeout) and type(last) is DeviceTimeout:
-                self.flush_device_parser()
-            try:
-                self._drain_to_updates()
-                self.send(data, command)
-                msg = self._await(reply_id, sub_id, time.monotonic() + self.timeout_s, command)
-            except DeviceTimeout as exc:  # includes LinkLost: the transport reopened the port
-                last = exc
-                self.transport.log.info("%s: %s (attempt %d)", self.transport.label, exc, attempt + 1)
-                continue
+
+        def once() -> AptMessage:
+            self._drain_to_updates()
+            self.send(data, command)
+            # DeviceTimeout includes LinkLost: the transport reopened the port
+            msg = self._await(reply_id, sub_id, time.monotonic() + self.timeout_s, command)
             self._decode_updates(self.transport.read_available())
             if self.decoder.pending and not self.streaming:
                 self.suspect_replies += 1
-                last = ProtocolError(f"reply 0x{reply_id:04X} followed by {self.decoder.pending} "
-                                     "stray bytes", port=self.transport.label, command=command)
-                continue
+                raise ProtocolError(f"reply 0x{reply_id:04X} followed by {self.decoder.pending} "
+                                    "stray bytes", port=self.transport.label, command=command)
             return msg
-        assert last is not None
-        raise last
+
+        def before_retry(attempt: int, error: BaseException) -> None:
+            self.recoveries["request retried"] += 1
+            if type(error) is DeviceTimeout:  # unanswered (not LinkLost: the port was reopened)
+                self.flush_device_parser()
+
+        return with_retries(once, attempts=self.retries + 1, backoff_s=0.0,
+                            retry_on=(DeviceTimeout, ProtocolError), log=self.transport.log,
+                            what=f"{self.transport.label} {command!r}", before_retry=before_retry)
 
     def flush_device_parser(self) -> None:
         """After an unanswered request: send ``PARSER_FLUSH`` zero bytes.  A byte lost or inserted on

@@ -80,14 +80,25 @@ def show(data: bytes) -> str:
 
 def with_retries(fn: Callable[[], T], *, attempts: int, backoff_s: float,
                  retry_on: tuple[type[BaseException], ...] = (DeviceTimeout,),
-                 log: logging.Logger = LOG, what: str = "") -> T:
-    """Call ``fn`` up to ``attempts`` times, sleeping backoff_s * 2**k between tries."""
+                 log: logging.Logger = LOG, what: str = "",
+                 before_retry: Callable[[int, BaseException], None] | None = None) -> T:
+    """Call ``fn`` up to ``attempts`` times, sleeping backoff_s * 2**k between tries.
+
+    ``before_retry(attempt, error)``, if given, runs after the sleep at the start of each retry
+    (a driver resynchronises its link there): ``attempt`` is the number of the try being made
+    (2 for the first retry), ``error`` the exception that ended the one before.  It is part of
+    that try: a ``retry_on`` error it raises fails the try like one from ``fn``.
+    """
+    last: BaseException | None = None
     for k in range(attempts):
         try:
+            if last is not None and before_retry is not None:
+                before_retry(k + 1, last)
             return fn()
         except retry_on as exc:
             if k == attempts - 1:
                 raise
+            last = exc
             log.info("retry %d/%d %s after: %s", k + 1, attempts - 1, what, exc)
             time.sleep(backoff_s * 2**k)
     raise AssertionError("unreachable")

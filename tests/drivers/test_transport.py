@@ -160,6 +160,62 @@ def test_with_retries_backs_off_then_succeeds():
         with_retries(lambda: (_ for _ in ()).throw(DeviceTimeout("p", "c", 0.1)), attempts=2, backoff_s=0.0)
 
 
+def test_with_retries_calls_before_retry_with_the_attempt_and_the_error_before_each_retry():
+    errors = [DeviceTimeout("p", "c", 0.1), ProtocolError("garbled", port="p")]
+    events: list[tuple] = []
+
+    def flaky():
+        events.append(("try",))
+        if errors:
+            raise errors.pop(0)
+        return "ok"
+
+    def hook(attempt, error):
+        events.append(("hook", attempt, type(error).__name__))
+
+    got = with_retries(flaky, attempts=4, backoff_s=0.0, retry_on=(DeviceTimeout, ProtocolError),
+                       before_retry=hook)
+    assert got == "ok"
+    assert events == [("try",), ("hook", 2, "DeviceTimeout"), ("try",), ("hook", 3, "ProtocolError"), ("try",)]
+
+    # no hook after the last try, and none when the first try succeeds
+    events.clear()
+    with pytest.raises(DeviceTimeout):
+        with_retries(lambda: (_ for _ in ()).throw(DeviceTimeout("p", "c", 0.1)), attempts=2,
+                     backoff_s=0.0, before_retry=hook)
+    assert events == [("hook", 2, "DeviceTimeout")]
+    events.clear()
+    assert with_retries(lambda: 1, attempts=3, backoff_s=0.0, before_retry=hook) == 1 and events == []
+
+
+def test_a_retry_on_error_raised_by_before_retry_fails_that_try():
+    """The hook is part of the retry: its timeout uses up that try (fn is not called), and the
+    next try's hook sees it; any other error from it is raised at once."""
+    seen: list[tuple] = []
+    calls = []
+
+    def hook(attempt, error):
+        seen.append((attempt, str(error)))
+        if attempt == 2:
+            raise DeviceTimeout("p", "(resync)", 0.1)
+
+    def fn():
+        calls.append(1)
+        if len(calls) == 1:
+            raise DeviceTimeout("p", "c", 0.1)
+        return "ok"
+
+    assert with_retries(fn, attempts=3, backoff_s=0.0, before_retry=hook) == "ok"
+    assert len(calls) == 2 and [a for a, _ in seen] == [2, 3] and "(resync)" in seen[1][1]
+
+    def bad_hook(attempt, error):
+        raise ValueError("not retried")
+
+    with pytest.raises(ValueError):
+        with_retries(lambda: (_ for _ in ()).throw(DeviceTimeout("p", "c", 0.1)), attempts=3,
+                     backoff_s=0.0, before_retry=bad_hook)
+
+
 def test_vanished_pty_termios_error_reconnects_on_write_and_reset_input(echo, tmp_path):
     """On a pty whose master closed, flush() (tcdrain) and reset_input_buffer() (tcflush) raise
     termios.error, which is not an OSError: the transport must treat it as the port vanishing."""
