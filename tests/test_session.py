@@ -50,6 +50,29 @@ def test_failed_write_leaves_nothing(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_the_writer_touches_the_disk_only_at_commit(tmp_path, points_2deg):
+    """Built in memory: an earlier file at the path stays as it was (byte for byte) until the
+    commit replaces it, and no temporary file exists meanwhile."""
+    out = tmp_path / "s.h5"
+    out.write_bytes(b"the earlier session")
+    with SessionWriter(out, load_rig(), source="test") as w:
+        w.append(points_2deg)
+        assert out.read_bytes() == b"the earlier session" and sorted(tmp_path.iterdir()) == [out]
+    assert read_session(out).n_points == len(points_2deg["vx"])
+    assert sorted(tmp_path.iterdir()) == [out]
+
+
+def test_a_commit_that_cannot_rename_names_the_path_and_leaves_nothing(tmp_path, points_2deg):
+    out = tmp_path / "s.h5"
+    out.mkdir()
+    (out / "keep").write_text("x")
+    w = SessionWriter(out, load_rig())
+    w.append(points_2deg)
+    with pytest.raises(VisnavError, match=r"s\.h5: cannot write it: "):
+        w.commit()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.h5"] and (out / "keep").read_text() == "x"
+
+
 def test_foreign_and_broken_files_are_refused(tmp_path):
     junk = tmp_path / "junk.h5"
     junk.write_bytes(b"not hdf5 at all")

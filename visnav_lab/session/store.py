@@ -203,9 +203,8 @@ class SessionWriter:
 
     def __init__(self, path: str | Path, rig: Rig, *, source: str = "", status: str = "complete"):
         self.path = Path(path)
-        self._tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = memory_h5(self._tmp)  # built in memory, written whole at commit
+        self._file = memory_h5(self.path)  # built in memory (nothing on disk), written whole at commit
         a = self._file.attrs
         write_root_attrs(a, rig, STATIC_FORMAT_VERSION, utc_now(), source)
         a["status"] = status
@@ -221,21 +220,20 @@ class SessionWriter:
         if missing:
             raise ValueError(f"missing required columns {missing}")
         n = len(np.atleast_1d(rows["vx"]))
-        grp = self._file["points"]
-        try:
-            for name, spec in COLUMNS.items():
-                values = np.asarray(rows.get(name, np.full(n, spec.default)), dtype=float).reshape(-1)
-                ds = grp[name]
-                start = ds.shape[0]
-                ds.resize((start + n,))
-                ds[start:] = values
-        except H5_ERRORS as exc:
-            if not is_disk_full(exc):
-                raise
-            self.discard()
-            raise VisnavError(f"{self.path}: disk full while writing it (nothing written)") from None
+        grp = self._file["points"]  # in memory: a full disk cannot fail these writes (see commit)
+        for name, spec in COLUMNS.items():
+            values = np.asarray(rows.get(name, np.full(n, spec.default)), dtype=float).reshape(-1)
+            ds = grp[name]
+            start = ds.shape[0]
+            ds.resize((start + n,))
+            ds[start:] = values
 
     def commit(self) -> Path:
+        """Write the file image to a temporary name and rename it to ``path``.
+
+        The only disk writes are ``write_image``'s (a full disk: ``ImageDiskFull``) and
+        ``atomic_write``'s rename (which turns any disk-full or other OSError into a VisnavError
+        naming ``path``); ``file_image`` works in memory."""
         from visnav_lab.files import atomic_write
 
         try:
@@ -244,21 +242,16 @@ class SessionWriter:
         except ImageDiskFull:
             self.discard()
             raise VisnavError(f"{self.path}: disk full while writing it (nothing written)") from None
-        except H5_ERRORS as exc:
-            self.discard()
-            if is_disk_full(exc):
-                raise VisnavError(f"{self.path}: disk full while writing it (nothing written)") from None
-            raise
-        except VisnavError:  # atomic_write's, naming self.path (not its temporary name)
+        except (VisnavError, *H5_ERRORS):  # atomic_write's (naming self.path), or HDF5's own
             self.discard()
             raise
         return self.path
 
     def discard(self) -> None:
+        """Drop the in-memory file (``atomic_write`` has removed any temporary file already)."""
         with contextlib.suppress(*H5_ERRORS):
             if self._file.id.valid:
                 self._file.close()
-        self._tmp.unlink(missing_ok=True)
 
     def __enter__(self) -> "SessionWriter":
         return self
