@@ -60,10 +60,24 @@ def check_result_dir(out_dir: Path, marker: str) -> Path:
     return out
 
 
+def temp_beside(path: str | os.PathLike[str], pid: int | None = None) -> Path:
+    """The temporary name a file or result directory is written under before it is renamed to
+    ``path``: ``.NAME.tmp-PID`` beside it (``pid``: the writing process, default this one)."""
+    p = Path(path)
+    return p.with_name(f".{p.name}.tmp-{os.getpid() if pid is None else pid}")
+
+
+def aside_beside(path: str | os.PathLike[str], pid: int | None = None) -> Path:
+    """Where ``replace_dir`` moves an earlier result while the new one is renamed into place:
+    ``.NAME.old-PID`` beside it."""
+    p = Path(path)
+    return p.with_name(f".{p.name}.old-{os.getpid() if pid is None else pid}")
+
+
 def replace_dir(tmp: Path, out_dir: Path) -> None:
     """Move the finished ``tmp`` to ``out_dir`` (checked by ``check_result_dir``), replacing an
     earlier result only after success."""
-    old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
+    old = aside_beside(out_dir)
     if out_dir.exists():
         os.replace(out_dir, old)
     os.replace(tmp, out_dir)
@@ -132,7 +146,7 @@ def atomic_write(path: str | os.PathLike[str]) -> Iterator[Path]:
     remove it when the block fails, so ``path`` is either the old file or the whole new one.
     A full disk becomes a one-line VisnavError naming ``path``."""
     p = Path(path)
-    tmp = p.with_name(f".{p.name}.tmp-{os.getpid()}")
+    tmp = temp_beside(p)
     try:
         yield tmp
         os.replace(tmp, p)

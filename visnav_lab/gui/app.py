@@ -116,15 +116,10 @@ def gui_resume_command(sweep_command: str, rig_path: str | None) -> str:
     return shlex.join(words)
 
 
-def fit_dir_of(out: Path, opts: Any) -> Path:
-    """Where ``replay --fit`` puts the fit (as ``replay_session`` does: ``--fit-out`` or OUT-fit)."""
-    return Path(opts.fit_out) if opts.fit_out is not None else Path(out).with_name(f"{Path(out).stem}-fit")
-
-
 def fit_command(out: Path, opts: Any) -> str:
     """The command that fits a replayed session later (after a cancelled fit)."""
     lo, hi = opts.fit_options.orders
-    return shlex.join(["visnav-lab", "fit", str(out), "--out", str(fit_dir_of(out, opts)), "--orders", f"{lo}:{hi}"])
+    return shlex.join(["visnav-lab", "fit", str(out), "--out", str(opts.fit_dir(out)), "--orders", f"{lo}:{hi}"])
 
 
 def replay_window_parts(session: str | Path, out: Path, opts: Any) -> tuple[LiveState, RunController]:
@@ -160,8 +155,7 @@ def replay_window_parts(session: str | Path, out: Path, opts: Any) -> tuple[Live
         if o.recorded == 0:
             raise VisnavError(f"{out}: the replay recorded no points; nothing to fit")
         lo, hi = opts.fit_options.orders
-        fit_dir = fit_dir_of(out, opts)
-        fitter = FitChild(out, fit_dir, opts.fit_options)
+        fitter = FitChild(out, opts.fit_dir(out), opts.fit_options)
         cb.on_phase("fitting")
         cb.on_event("fit", f"fitting orders {lo}:{hi} to the replayed session (this takes a while; "
                            "Abort cancels it)", -1)

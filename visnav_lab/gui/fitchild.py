@@ -3,8 +3,8 @@
 ``calib``'s fit has no cancel point, and a thread cannot be stopped, so ``FitChild.run`` (on
 the live view's worker thread) starts ``tasks.fit.fit_session`` in a spawned child process and
 waits for its result on a pipe; ``cancel`` (from the GUI thread or a signal) kills the child and
-removes what it left: ``fit_session`` writes into ``.NAME.tmp-PID`` beside the result directory
-and renames it (``files.replace_dir``, which moves an earlier result to ``.NAME.old-PID`` first),
+removes what it left: ``fit_session`` writes into ``files.temp_beside`` of the result directory
+and renames it (``files.replace_dir``, which moves an earlier result to ``files.aside_beside`` first),
 so after the kill the temp directory is deleted and an earlier result moved back.  A cancelled
 fit leaves the result directory as it was before.
 """
@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from visnav_lab.errors import VisnavError
+from visnav_lab.files import aside_beside, temp_beside
 
 POLL_S = 0.05
 
@@ -56,8 +57,8 @@ def _die_with_parent() -> None:
 def clean_after_kill(out_dir: Path, pid: int) -> None:
     """What a killed ``fit_session`` of process ``pid`` may leave beside ``out_dir``: its temp
     directory (deleted) and an earlier result it had moved aside (moved back)."""
-    shutil.rmtree(out_dir.with_name(f".{out_dir.name}.tmp-{pid}"), ignore_errors=True)
-    old = out_dir.with_name(f".{out_dir.name}.old-{pid}")
+    shutil.rmtree(temp_beside(out_dir, pid), ignore_errors=True)
+    old = aside_beside(out_dir, pid)
     if old.exists():
         if out_dir.exists():  # killed after the new result was in place: it stays, the old one goes
             shutil.rmtree(old, ignore_errors=True)

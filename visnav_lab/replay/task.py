@@ -46,6 +46,14 @@ class ReplayOptions:
     fit_options: FitOptions = field(default_factory=FitOptions)
     ignore_free_space: bool = False  # start even when the replayed session will not fit (warns)
 
+    def fit_dir(self, out: str | Path) -> Path:
+        """Where ``replay --fit`` writes the fit of the replayed session ``out``: ``fit_out``
+        (``--fit-out``), else ``NAME-fit`` beside it (``out/a/s.h5`` -> ``out/a/s-fit``)."""
+        if self.fit_out is not None:
+            return Path(self.fit_out)
+        out = Path(out)
+        return out.with_name(f"{out.stem}-fit")
+
 
 def replay_resume_command(source: str | Path, out: Path, speed: float, fit: FitOptions | None = None) -> str:
     """The command that continues an aborted replay (stored in the replayed session, printed on abort);
@@ -141,9 +149,8 @@ def replay_session(
         from visnav_lab.report.page import command_line
         from visnav_lab.tasks.fit import fit_session
 
-        fit_dir = opts.fit_out if opts.fit_out is not None else dst.with_name(f"{dst.stem}-fit")
         try:
-            result.fit, result.fit_dir = fit_session(dst, fit_dir, opts.fit_options, command=command_line(),
+            result.fit, result.fit_dir = fit_session(dst, opts.fit_dir(dst), opts.fit_options, command=command_line(),
                                                      ignore_free_space=opts.ignore_free_space)
         except VisnavError as exc:
             raise VisnavError(f"{dst}: replayed ({outcome.recorded} points), but the fit failed: {exc}") from None
