@@ -286,3 +286,29 @@ def test_esp300_client_not_written_here_can_drive_the_gimbal():
             assert float(reply) == pytest.approx(10.5, abs=1e-3)
         finally:
             port.close()
+
+
+def test_world_directions_are_the_pinhole_to_beacon_rays_with_sensor_offset_lever_arm_and_yaw():
+    """Pinned against a ray built here from scipy's rotations (not geometry.py): the pinhole at
+    s + C^T l, C = R3(yaw) R2(pitch) R1(roll) C0 (passive), every beacon, several yaws."""
+    from scipy.spatial.transform import Rotation
+
+    rig = parse_rig(THREE_BEACONS + "sensor_m = [0.01, -0.02, 0.005]\nlever_m = [0.003, -0.002, 0.025]\n")
+    g = rig.geometry
+    world = WorldModel(g, Esp301Emulator(), MODEL)
+    c0 = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+
+    def passive(axis: str, deg: float) -> np.ndarray:
+        return Rotation.from_euler(axis, deg, degrees=True).as_matrix().T
+
+    for yaw in (0.0, 30.0, -75.0):
+        world.set_yaw(yaw)
+        for roll, pitch in ((0.0, 0.0), (25.0, -10.0), (-40.0, 35.0)):
+            c = passive("z", yaw) @ passive("y", pitch) @ passive("x", roll) @ c0
+            pinhole = np.asarray(g.sensor_m) + c.T @ np.asarray(g.lever_m)
+            for beacon, b in enumerate(g.beacons_m):
+                ray = c @ (np.asarray(b) - pinhole)
+                want = ray / np.linalg.norm(ray)
+                assert np.allclose(world.directions(roll, pitch)[beacon], want, rtol=0, atol=1e-14)
+                assert np.allclose(world.ideal(beacon, roll, pitch), MODEL.ideal_response(want), rtol=0,
+                                   atol=1e-12, equal_nan=True)

@@ -21,7 +21,6 @@ import numpy as np
 
 from drivers.emulators.esp301 import Esp301Emulator
 from drivers.psd_signals import Spot
-from visnav_lab.geometry import beacon_direction
 from visnav_lab.rig import Geometry
 from visnav_lab.sensor_model import SensorModel
 
@@ -65,20 +64,17 @@ class WorldModel:
         return self.gimbal.positions_deg(wall)
 
     def directions(self, roll_deg: float, pitch_deg: float) -> np.ndarray:
-        """Unit directions of every beacon in the focal frame, shape (n_beacons, 3)."""
+        """Unit directions of every beacon in the focal frame, shape (n_beacons, 3): the rig's
+        ``Geometry.directions`` (lever arm included) at the mount's yaw, kept for the last angles."""
         key = (roll_deg, pitch_deg)
         if key != self._dirs_key:
-            g = self.geometry
-            self._dirs = beacon_direction(self.beacons_m, g.sensor_m, np.radians(roll_deg),
-                                          np.radians(pitch_deg), np.radians(self.yaw_deg), g.lever_m)
+            self._dirs = self.geometry.directions(roll_deg, pitch_deg, self.yaw_deg, None)
             self._dirs_key = key
         return self._dirs
 
     def ideal(self, beacon: int, roll_deg: float, pitch_deg: float) -> tuple[float, float, float]:
         """Noise-free (Vx, Vy, sum) of ``beacon`` at gimbal angles (NaN voltages when unlit)."""
-        d = beacon_direction(self.beacons_m[beacon], self.geometry.sensor_m, np.radians(roll_deg),
-                             np.radians(pitch_deg), np.radians(self.yaw_deg), self.geometry.lever_m)
-        vx, vy, s = self.sensor.ideal_response(d)
+        vx, vy, s = self.sensor.ideal_response(self.geometry.directions(roll_deg, pitch_deg, self.yaw_deg, beacon))
         return float(vx), float(vy), float(s)
 
     def spot(self, channel: int, t: float) -> Spot:
