@@ -38,14 +38,21 @@ def _family(name: str) -> LensFamily:
     return next(f for f in FAMILIES if f.name == name)
 
 
-def _correction(lens: FittedLens, s: Samples, norm: Normalisation, order: int) -> NDArray[np.float64]:
-    """Weighted least-squares Chebyshev coefficients (n_coeffs(order), 2) of g - lens(V) on ``s``."""
+def _residual(lens: FittedLens, s: Samples) -> NDArray[np.float64]:
+    """What the correction fits: g - lens(V) on ``s``, shape (n, 2)."""
     lx, ly = lens.xy(s.vx, s.vy)
-    r = np.column_stack([s.gx - lx, s.gy - ly])
-    h = design_matrix(*norm.apply(s.vx, s.vy), order)
-    sw = np.sqrt(s.weight)[:, None]
+    return np.column_stack([s.gx - lx, s.gy - ly])
+
+
+def _solve(h: NDArray[np.float64], r: NDArray[np.float64], sw: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Weighted least squares of ``r`` on the columns of ``h`` (``sw``: sqrt weights, a column)."""
     c, *_ = np.linalg.lstsq(h * sw, r * sw, rcond=None)
     return c
+
+
+def _correction(lens: FittedLens, s: Samples, norm: Normalisation, order: int) -> NDArray[np.float64]:
+    """Weighted least-squares Chebyshev coefficients (n_coeffs(order), 2) of g - lens(V) on ``s``."""
+    return _solve(design_matrix(*norm.apply(s.vx, s.vy), order), _residual(lens, s), np.sqrt(s.weight)[:, None])
 
 
 @dataclass
@@ -102,15 +109,21 @@ class LensCorrectionMethod:
         if not orders:
             raise ValueError(f"{n} training points are too few for a polynomial correction")
         sq = {k: 0.0 for k in orders}
+        top = max(orders)
         for j in range(self.folds):
             fit, val = train.subset(fold != j), train.subset(fold == j)
             lens = self._lens(fit)
             norm = Normalisation.from_data(fit.vx, fit.vy)
-            lx, ly = lens.xy(val.vx, val.vy)
-            u, v = norm.apply(val.vx, val.vy)
+            # eq. 6's ordering: order k's columns are the first n_coeffs(k) of order top's, so each
+            # fold builds its two design matrices once and every order takes a prefix
+            h_fit = design_matrix(*norm.apply(fit.vx, fit.vy), top)
+            h_val = design_matrix(*norm.apply(val.vx, val.vy), top)
+            r_fit, r_val = _residual(lens, fit), _residual(lens, val)
+            sw = np.sqrt(fit.weight)[:, None]
             for k in orders:
-                d = design_matrix(u, v, k) @ _correction(lens, fit, norm, k)
-                sq[k] += float(np.sum((val.gx - lx - d[:, 0]) ** 2 + (val.gy - ly - d[:, 1]) ** 2))
+                m = n_coeffs(k)
+                e = r_val - h_val[:, :m] @ _solve(h_fit[:, :m], r_fit, sw)
+                sq[k] += float(np.sum(e[:, 0] ** 2 + e[:, 1] ** 2))
         curve = {k: float(np.sqrt(sq[k] / (2 * n))) for k in orders}
         return min(curve, key=curve.get), curve
 
