@@ -144,3 +144,26 @@ def test_eq55_growth_bound():
     assert attitude.eq55_log_growth(I52, 0.0, 1e9) == 0.0
     w = attitude.eq55_solution(np.ones(3), I52, 0.02, [3600.0])[0]
     assert np.max(w) == pytest.approx(np.exp(attitude.eq55_log_growth(I52, 0.02, 3600.0)), rel=1e-12)
+
+
+def test_target_rate_model_reads_the_attitude_table_and_refuses_a_bad_lambda():
+    """The target's [attitude] table as the observer and the MEKF read it: (model, lambda), (None, None) for a
+    target that says nothing, lambda only for eq55; a lambda that is not a finite number >= 0 is refused."""
+    from visnav_lab.nav.attitude import target_rate_model
+    from visnav_lab.nav.types import Sensor, Target
+
+    sensor = Sensor(focal_length_m=0.01, sigma_m=1e-6, rate_hz=4.0, C_focal_to_master=np.eye(3))
+
+    def tg(settings):
+        return Target(sensor=sensor, orbit=None, beacon_ids=np.arange(4), beacons_m=np.eye(4, 3), settings=settings)
+
+    assert target_rate_model(None) == (None, None)
+    assert target_rate_model(tg({})) == (None, None)
+    assert target_rate_model(tg({"attitude": {"lambda": 0.5}})) == (None, None)  # no model: says nothing
+    assert target_rate_model(tg({"attitude": {"model": "euler"}})) == ("euler", None)
+    assert target_rate_model(tg({"attitude": {"model": "eq55"}})) == ("eq55", None)
+    got = target_rate_model(tg({"attitude": {"model": "eq55", "lambda": 3}}))
+    assert got == ("eq55", 3.0) and isinstance(got[1], float)
+    for bad in (-0.1, True, "0.02", float("inf"), float("nan")):
+        with pytest.raises(ValueError, match=r"target \[attitude\] lambda must be a number >= 0"):
+            target_rate_model(tg({"attitude": {"model": "eq55", "lambda": bad}}))

@@ -6,6 +6,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from visnav_lab.nav import bounds
+from visnav_lab.nav.measurement import jacobian
 from visnav_lab.nav.rotations import from_scipy
 from visnav_lab.nav.types import Sensor
 
@@ -108,3 +109,24 @@ def test_zero_epochs_give_empty_arrays_not_a_reshape_error():
     assert J.shape == (0, 6, 6)
     P = bounds.crb(np.zeros((0, 4)), np.zeros((0, 3)), X, sensor)
     assert P.shape == (0, 6, 6) and bounds.sigma_attitude_deg(P).shape == (0, 3)
+
+
+def test_information_with_each_points_own_sigma_is_the_weighted_sum():
+    """Per-point sigmas: J = sum_j H_j^T H_j / sigma_j^2 over the points that count (plain loop here), a masked
+    point's sigma ignored even when it is NaN; one sigma for all gives the scalar form's J."""
+    rng = np.random.default_rng(4)
+    X = rng.uniform(-1, 1, (5, 3))
+    sensor = Sensor(0.01, 0.01 / 3000, 4.0, np.eye(3))
+    q = from_scipy(Rotation.random(3, random_state=rng))
+    p = np.array([[0.1, -0.2, 8.0], [0.0, 0.3, 20.0], [-0.2, 0.1, 5.0]])
+    H = jacobian(q, p, X, sensor)
+    mask = np.ones((3, 5), bool)
+    mask[1, 2] = mask[2, 0] = False
+    sig = rng.uniform(1e-6, 5e-6, (3, 5))
+    sig[1, 2] = np.nan
+    J = bounds.information_from_jacobian(H, sig, mask)
+    for k in range(3):
+        ref = sum(H[k, j].T @ H[k, j] / sig[k, j] ** 2 for j in range(5) if mask[k, j])
+        np.testing.assert_allclose(J[k], ref, rtol=1e-12)
+    same = bounds.information_from_jacobian(H, np.full((3, 5), sensor.sigma_m), mask)
+    np.testing.assert_allclose(same, bounds.information(q, p, X, sensor, mask), rtol=1e-12)

@@ -1,9 +1,16 @@
-"""Master frame vs LVLH: the transport theorem in frames.py against finite differences of a rotating frame."""
+"""Master frame vs LVLH: the transport theorem in frames.py against finite differences of a rotating frame;
+the covariance turn against finite differences and samples of the state map."""
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from visnav_lab.nav.frames import lvlh_to_master, master_attitude, master_to_lvlh
+from visnav_lab.nav.frames import (
+    lvlh_to_master,
+    lvlh_to_master_covariance,
+    lvlh_to_master_jacobian,
+    master_attitude,
+    master_to_lvlh,
+)
 from visnav_lab.nav.rotations import dcm_to_quat
 from visnav_lab.nav.types import Measurements
 
@@ -44,3 +51,55 @@ def test_master_attitude_defaults_to_lvlh_and_checks_shapes():
         assert "(3, 4)" in str(exc)
     else:
         raise AssertionError("a wrong-shaped master attitude was accepted")
+
+
+def _random_pose(rng: np.random.Generator, k: int) -> tuple[np.ndarray, np.ndarray]:
+    q = dcm_to_quat(Rotation.from_rotvec(rng.normal(size=(k, 3))).as_matrix().transpose(0, 2, 1))
+    return q, rng.normal(scale=2e-3, size=(k, 3))
+
+
+def test_covariance_jacobian_is_the_state_maps_finite_difference():
+    """T of lvlh_to_master_jacobian against central differences of lvlh_to_master, column by column."""
+    rng = np.random.default_rng(11)
+    q, w = _random_pose(rng, 3)
+    x0 = np.concatenate([rng.normal(scale=100.0, size=(3, 3)), rng.normal(scale=0.5, size=(3, 3))], axis=-1)
+    T = lvlh_to_master_jacobian(q, w)
+    assert T.shape == (3, 6, 6)
+    h = 1e-3
+    for j in range(6):
+        dx = np.zeros(6)
+        dx[j] = h
+        hi = np.concatenate(lvlh_to_master(q, w, (x0 + dx)[:, :3], (x0 + dx)[:, 3:]), axis=-1)
+        lo = np.concatenate(lvlh_to_master(q, w, (x0 - dx)[:, :3], (x0 - dx)[:, 3:]), axis=-1)
+        np.testing.assert_allclose(T[:, :, j], (hi - lo) / (2 * h), atol=1e-10)
+
+
+def test_covariance_turn_is_the_covariance_of_the_mapped_samples():
+    """Samples of a 15-state [a (9), p^L, v^L] turned by lvlh_to_master: their sample covariance is
+    lvlh_to_master_covariance of the samples' own covariance at at=9 (the map is linear: exact to rounding),
+    the other states' block untouched; and, for the 6x6 block alone, near T P T^T of the true P."""
+    rng = np.random.default_rng(5)
+    q, w = _random_pose(rng, 1)
+    A = rng.normal(size=(15, 15)) * np.r_[[1e-3] * 9, [0.5] * 3, [1e-3] * 3]
+    P = A @ A.T
+    x = rng.multivariate_normal(np.r_[np.zeros(9), 100.0, -20.0, 30.0, 0.1, 0.0, -0.2], P, size=20000)
+    p_m, v_m = lvlh_to_master(q[0], w[0], x[:, 9:12], x[:, 12:15])
+    y = np.concatenate([x[:, :9], p_m, v_m], axis=-1)
+    S = np.cov(x, rowvar=False)
+    got = lvlh_to_master_covariance(q[0], w[0], S, at=9)
+    np.testing.assert_allclose(got, np.cov(y, rowvar=False), rtol=1e-9, atol=1e-15)
+    np.testing.assert_array_equal(got[:9, :9], S[:9, :9])
+    # the 6x6 [p, v] block by itself (at=0), batched, against the true covariance: sampling error only
+    P6 = lvlh_to_master_covariance(np.stack([q[0]] * 2), np.stack([w[0]] * 2), np.stack([P[9:, 9:]] * 2))
+    np.testing.assert_array_equal(P6[1], P6[0])
+    sd = np.sqrt(np.diag(P6[0]))
+    np.testing.assert_allclose(np.sqrt(np.diag(np.cov(y[:, 9:], rowvar=False))), sd, rtol=0.03)
+    # a master frame equal to LVLH leaves the covariance as it is
+    ident = lvlh_to_master_covariance([0.0, 0.0, 0.0, 1.0], np.zeros(3), P, at=9)
+    np.testing.assert_array_equal(ident, P)
+    try:
+        lvlh_to_master_covariance(q[0], w[0], P[:12, :12], at=9)
+    except ValueError as exc:
+        assert "n >= 15" in str(exc)
+    else:
+        raise AssertionError("a covariance too small for at=9 was accepted")

@@ -21,12 +21,15 @@ No I/O.
 
 from __future__ import annotations
 
-from typing import Callable
+import math
+from collections.abc import Mapping
+from typing import Any, Callable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from visnav_lab.nav.rotations import dcm_to_quat, omega_matrix, quat_normalize, quat_to_dcm, xi
+from visnav_lab.nav.types import Target
 
 Array = NDArray[np.float64]
 
@@ -83,6 +86,24 @@ def euler_rate(omega: ArrayLike, inertia: ArrayLike, torque: ArrayLike | None = 
     if torque is not None:
         rhs = rhs + np.asarray(torque, float)
     return np.einsum("ij,...j->...i", np.linalg.inv(I), rhs)
+
+
+def target_rate_model(target: Target | None) -> tuple[Any, float | None]:
+    """(model, lambda) of the secondary's rate model as the target's ``[attitude]`` table states it (the
+    scenario's ``model``, ``lambda``: written by ``simulate``, checked by :mod:`visnav_lab.case.target` on
+    reading; ``Target.settings["attitude"]``): (None, None) without a target, without the table or when it names
+    no model (real data: not known); lambda None unless the model is "eq55" and the table gives one.
+    ValueError for an eq55 lambda that is not a finite number >= 0 (a target built in code)."""
+    att = (target.settings or {}).get("attitude") if target is not None else None
+    if not isinstance(att, Mapping) or "model" not in att:
+        return None, None
+    model = att["model"]
+    if model != "eq55" or "lambda" not in att:
+        return model, None
+    lam = att["lambda"]
+    if isinstance(lam, bool) or not isinstance(lam, (int, float)) or not math.isfinite(lam) or lam < 0:
+        raise ValueError(f"target [attitude] lambda must be a number >= 0, got {lam!r}")
+    return model, float(lam)
 
 
 # --- integration ---------------------------------------------------------------------------------------------

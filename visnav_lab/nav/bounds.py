@@ -21,10 +21,17 @@ from visnav_lab.nav.types import Sensor, Target, Trajectory
 
 
 def information_from_jacobian(
-    H: ArrayLike, sigma_m: float, mask: ArrayLike | None = None
+    H: ArrayLike, sigma_m: float | ArrayLike, mask: ArrayLike | None = None
 ) -> NDArray[np.float64]:
-    """J (...,6,6) from the Jacobian (...,N,2,6); ``mask`` (...,N) True for beacons that count."""
+    """J (...,6,6) from the Jacobian (...,N,2,6); ``mask`` (...,N) True for beacons that count.
+
+    ``sigma_m``: one sigma for every point, or each point's own (broadcastable to (...,N), the same for its x and
+    y): J = sum_j H_j^T H_j / sigma_j^2 over the points that count."""
     H = np.asarray(H, dtype=float)
+    if np.ndim(sigma_m):  # whitened rows (a point that does not count may have no sigma: masked after)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            H = H / np.asarray(sigma_m, dtype=float)[..., None, None]
+        sigma_m = 1.0
     if mask is not None:
         H = np.where(np.asarray(mask, dtype=bool)[..., None, None], H, 0.0)
     Hf = H.reshape(*H.shape[:-3], H.shape[-3] * H.shape[-2], 6)  # explicit: also for zero epochs
@@ -221,7 +228,6 @@ def posterior_bound(target: Target, truth: Trajectory, t_eval: ArrayLike, *,
     seen = in_front(truth.q, truth.p_m, X, target.sensor)
     if mask is not None:
         seen = seen & np.asarray(mask, bool)
-    C_lm = None
     if master is None:
         I6 = information(truth.q, truth.p_m, X, target.sensor, seen)
         truth_l = truth
@@ -270,13 +276,10 @@ def posterior_bound(target: Target, truth: Trajectory, t_eval: ArrayLike, *,
     sd = np.sqrt(np.einsum("...ii->...i", P))
     out = {"t_s": t[idx], "J": J, "P": P, "sig_att_deg": np.degrees(sd[:, 0:3]),
            "sig_rate_degps": np.degrees(sd[:, 3:6]), "sig_pos_m": sd[:, 6:9], "sig_vel_mps": sd[:, 9:12]}
-    if C_lm is not None:  # p^m = C p^L, v^m = C v^L - [w x] C p^L
-        from visnav_lab.nav.rotations import skew
+    if master is not None:  # p^m = C p^L, v^m = C v^L - [w x] C p^L
+        from visnav_lab.nav.frames import lvlh_to_master_covariance
 
-        T = np.zeros((len(idx), 6, 6))
-        T[:, 0:3, 0:3] = T[:, 3:6, 3:6] = C_lm[idx]
-        T[:, 3:6, 0:3] = -skew(np.asarray(master[1], float)[idx]) @ C_lm[idx]
-        Pm = T @ P[:, 6:12, 6:12] @ np.swapaxes(T, -1, -2)
+        Pm = lvlh_to_master_covariance(q_m[idx], w_m[idx], P[:, 6:12, 6:12])
         sdm = np.sqrt(np.einsum("...ii->...i", Pm))
         out["sig_pos_m"], out["sig_vel_mps"] = sdm[:, 0:3], sdm[:, 3:6]
     if free_rate_derivative:

@@ -7,6 +7,10 @@ the case convention: p in the frame's components, v = dp/dt as seen in that fram
 
     p^m = C p^L,        v^m = C v^L - w x p^m,
     p^L = C^T p^m,      v^L = C^T (v^m + w x p^m).
+
+A covariance of [p^L, v^L] turns with that map's Jacobian T = [[C, 0], [-[w x] C, C]]
+(:func:`lvlh_to_master_jacobian`, :func:`lvlh_to_master_covariance`): the map is linear in (p, v), so
+T P T^T is exact, not a linearisation.
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from visnav_lab.nav.rotations import quat_to_dcm
+from visnav_lab.nav.rotations import quat_to_dcm, skew
 from visnav_lab.nav.types import Array, Measurements
 
 
@@ -51,3 +55,26 @@ def master_to_lvlh(q: ArrayLike, w: ArrayLike, p_m: ArrayLike, v_m: ArrayLike) -
     p_m = np.asarray(p_m, float)
     v_rel = np.asarray(v_m, float) + np.cross(np.asarray(w, float), p_m)
     return (np.einsum("...ji,...j->...i", c, p_m), np.einsum("...ji,...j->...i", c, v_rel))
+
+
+def lvlh_to_master_jacobian(q: ArrayLike, w: ArrayLike) -> Array:
+    """T (...,6,6) = d[p^m, v^m]/d[p^L, v^L] of :func:`lvlh_to_master`: [[C, 0], [-[w x] C, C]], C = C_L^m."""
+    c = quat_to_dcm(q)
+    t = np.zeros((*c.shape[:-2], 6, 6))
+    t[..., 0:3, 0:3] = t[..., 3:6, 3:6] = c
+    t[..., 3:6, 0:3] = -np.einsum("...ij,...jl->...il", skew(np.asarray(w, float)), c)
+    return t
+
+
+def lvlh_to_master_covariance(q: ArrayLike, w: ArrayLike, P: ArrayLike, at: int = 0) -> Array:
+    """``P`` (...,n,n) with its [p, v] rows and columns ``at:at+6`` turned from L to m components: T P T^T for
+    that block and T times its cross-covariances with the other states (T of :func:`lvlh_to_master_jacobian`);
+    the other blocks are unchanged. A new array; batched over leading dimensions."""
+    t = lvlh_to_master_jacobian(q, w)
+    out = np.array(P, dtype=float)
+    pv = slice(at, at + 6)
+    if out.shape[-1] != out.shape[-2] or out.shape[-1] < at + 6:
+        raise ValueError(f"covariance: expected (..., n, n) with n >= {at + 6}, got {out.shape}")
+    out[..., pv, :] = np.einsum("...ij,...jl->...il", t, out[..., pv, :])
+    out[..., :, pv] = np.einsum("...ij,...lj->...il", out[..., :, pv], t)
+    return out

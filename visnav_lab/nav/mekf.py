@@ -90,9 +90,10 @@ from scipy.linalg.lapack import dposv
 from scipy.stats import chi2 as chi2_dist
 
 from visnav_lab.nav import frames
+from visnav_lab.nav.attitude import target_rate_model
 from visnav_lab.nav.measurement import project
 from visnav_lab.nav.observer import POSITIVE, Range, _check_init, _grid, _Translation, master_at, merge_settings
-from visnav_lab.nav.rotations import quat_normalize, quat_to_dcm, skew
+from visnav_lab.nav.rotations import quat_normalize, quat_to_dcm
 from visnav_lab.nav.types import Estimates, Measurements, State, Target
 
 Array = NDArray[np.float64]
@@ -176,21 +177,19 @@ class MekfResult:
 
 def resolve_rate_model(target: Target | None, settings: Mapping[str, Any] | None) -> tuple[str, float | None, str]:
     """(rate model, lambda from the target or None, why) for ``rate_model = "auto"`` (module docstring): what the
-    target's ``[attitude]`` table (the scenario's: ``model``, ``lambda``) says; random_walk when it says nothing
+    target's ``[attitude]`` table (the scenario's: ``model``, ``lambda``; :func:`visnav_lab.nav.attitude.
+    target_rate_model`) says; random_walk when it says nothing
     (real data: a secondary not known to follow eq. 55) or names another model."""
     given = (settings or {}).get("rate_model", "auto")
     if given != "auto":
         return str(given), None, "rate_model setting"
-    att = (target.settings or {}).get("attitude") if target is not None else None
-    if not isinstance(att, Mapping) or "model" not in att:
+    model, lam = target_rate_model(target)
+    if model is None:
         return "random_walk", None, ("the target has no [attitude] table (real data): the secondary is not known "
                                      "to follow eq. 55")
-    if att["model"] != "eq55":
-        return "random_walk", None, f"the target's [attitude] model = {att['model']!r} is not eq. 55"
-    lam = att.get("lambda")
-    if lam is not None and not (isinstance(lam, (int, float)) and not isinstance(lam, bool) and lam >= 0):
-        raise ValueError(f"target [attitude] lambda must be a number >= 0, got {lam!r}")
-    return "eq55", (None if lam is None else float(lam)), "the target's [attitude] model = 'eq55'"
+    if model != "eq55":
+        return "random_walk", None, f"the target's [attitude] model = {model!r} is not eq. 55"
+    return "eq55", lam, "the target's [attitude] model = 'eq55'"
 
 
 def check_settings(settings: Mapping[str, Any] | None, target: Target | None = None) -> dict[str, Any]:
@@ -717,11 +716,7 @@ def run(target: Target, meas: Measurements, init: State | None = None,
     p_out, v_out = out[:, 10:13], out[:, 13:16]
     if not lvlh:  # to master components: p^m = C p^L, v^m = C v^L - w x p^m, and the covariance likewise
         p_out, v_out = frames.lvlh_to_master(q_mst, w_mst, p_out, v_out)
-        T = np.zeros((K, 6, 6))
-        T[:, 0:3, 0:3] = T[:, 3:6, 3:6] = C_mst
-        T[:, 3:6, 0:3] = -np.einsum("kij,kjl->kil", skew(w_mst), C_mst)
-        P_out[:, 9:15, :] = np.einsum("kij,kjl->kil", T, P_out[:, 9:15, :])
-        P_out[:, :, 9:15] = np.einsum("kij,klj->kil", P_out[:, :, 9:15], T)
+        P_out = frames.lvlh_to_master_covariance(q_mst, w_mst, P_out, at=POS.start)
     sd = np.sqrt(np.maximum(np.diagonal(P_out, axis1=1, axis2=2), 0.0))
     est = Estimates(
         t_s=t, q=out[:, 0:4], p_m=p_out, v_mps=v_out, w_radps=out[:, 4:7],

@@ -77,7 +77,7 @@ from numpy.typing import NDArray
 from scipy.stats import chi2 as chi2_dist
 
 from visnav_lab.nav import frames
-from visnav_lab.nav.attitude import propagate_quaternion
+from visnav_lab.nav.attitude import propagate_quaternion, target_rate_model
 from visnav_lab.nav.measurement import image_points
 from visnav_lab.nav.orbit import accel_jacobian, translational_matrix  # noqa: F401  (eq. 14 linearised)
 from visnav_lab.nav.rotations import quat_mul, quat_normalize, quat_to_dcm, rotvec_to_quat
@@ -562,17 +562,15 @@ def _grid(t0: float, t1: float, nominal: float) -> tuple[int, float]:
 
 def target_lambda(target: Target, settings: Mapping[str, Any] | None, default: float) -> tuple[float, str]:
     """(lambda of eq. 55, where from): an explicit ``rate_model_lambda`` setting, else the target's ``[attitude]``
-    lambda when its model is eq55 (what the simulation tells the observer), else ``default``."""
+    lambda when its model is eq55 (what the simulation tells the observer; :func:`visnav_lab.nav.attitude.
+    target_rate_model`), else ``default``."""
     if "rate_model_lambda" in (settings or {}):
         return default, "the rate_model_lambda setting"
-    att = (target.settings or {}).get("attitude")
-    if isinstance(att, Mapping) and att.get("model") == "eq55" and "lambda" in att:
-        lam = att["lambda"]
-        if isinstance(lam, bool) or not isinstance(lam, (int, float)) or not math.isfinite(lam) or lam < 0:
-            raise ValueError(f"target [attitude] lambda must be a number >= 0, got {lam!r}")
-        return float(lam), "the target's [attitude]"
-    if isinstance(att, Mapping) and "model" in att:
-        return default, f"the default: the target's [attitude] model = {att['model']!r} gives no lambda"
+    model, lam = target_rate_model(target)
+    if lam is not None:
+        return lam, "the target's [attitude]"
+    if model is not None:
+        return default, f"the default: the target's [attitude] model = {model!r} gives no lambda"
     return default, "the default: the target has no [attitude] table"
 
 

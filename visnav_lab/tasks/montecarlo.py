@@ -58,32 +58,31 @@ def parse_estimators(text: str) -> tuple[str, ...]:
     return names
 
 
-def _nees(result: Any, truth_idx: np.ndarray, truth: Any, mask: np.ndarray) -> np.ndarray:
-    """NEES per epoch of the MEKF's 12 states [dphi, dw, dp, dv] (alpha marginalised) at the epochs ``mask``."""
+MEKF_SEL12 = np.r_[0:6, 9:15]
+"""The MEKF covariance's rows of [dphi, dw, dp, dv] (its 15 states less alpha, 6:9)."""
+
+
+def _mekf_errors(result: Any, truth_idx: np.ndarray, truth: Any, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(errors (E,12), covariance (E,12,12)) of the MEKF's states [dphi, dw, dp, dv] at the epochs ``mask``
+    (alpha marginalised): dphi with q_true = dq(dphi) (x) q_est (the filter's error), the others truth - estimate."""
     from visnav_lab.nav.rotations import quat_conj, quat_mul, quat_to_rotvec
 
     est = result.estimates
     k = truth_idx[mask]
-    dphi = quat_to_rotvec(quat_mul(truth.q[k], quat_conj(est.q[mask])))  # q_true = dq (x) q_est
+    dphi = quat_to_rotvec(quat_mul(truth.q[k], quat_conj(est.q[mask])))
     err = np.concatenate([dphi, truth.w_radps[k] - est.w_radps[mask], truth.p_m[k] - est.p_m[mask],
                           truth.v_mps[k] - est.v_mps[mask]], axis=-1)
-    sel = np.r_[0:6, 9:15]
-    P = result.P[mask][:, sel][:, :, sel]
+    return err, result.P[mask][:, MEKF_SEL12][:, :, MEKF_SEL12]
+
+
+def _nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """NEES per epoch, err^T P^-1 err, of :func:`_mekf_errors`' errors and covariance."""
     return np.einsum("ki,ki->k", err, np.linalg.solve(P, err[..., None])[..., 0])
 
 
-def _z2(result: Any, truth_idx: np.ndarray, truth: Any, mask: np.ndarray) -> np.ndarray:
-    """Mean over the epochs ``mask`` of (error / sigma)^2 per axis of attitude, rate, position, velocity (12,)."""
-    from visnav_lab.nav.rotations import quat_conj, quat_mul, quat_to_rotvec
-
-    est = result.estimates
-    k = truth_idx[mask]
-    err = np.concatenate([quat_to_rotvec(quat_mul(truth.q[k], quat_conj(est.q[mask]))),
-                          truth.w_radps[k] - est.w_radps[mask], truth.p_m[k] - est.p_m[mask],
-                          truth.v_mps[k] - est.v_mps[mask]], axis=-1)
-    sel = np.r_[0:6, 9:15]
-    var = np.diagonal(result.P[mask], axis1=1, axis2=2)[:, sel]
-    return np.mean(err**2 / var, axis=0)
+def _z2(err: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Mean over the epochs of (error / sigma)^2 per axis of attitude, rate, position, velocity (12,)."""
+    return np.mean(err**2 / np.diagonal(P, axis1=1, axis2=2), axis=0)
 
 
 def nees_summary(per_epoch: np.ndarray, dof: int = 12) -> dict[str, Any]:
@@ -152,10 +151,11 @@ def one_run(scenario_path: str, seed: int, opts: MonteCarloOptions) -> dict[str,
             idx = _truth_index(truth, np.asarray(meas.t_s, float))
             mask = (idx >= 0) & (meas.t_s >= meas.t_s[0] + opts.settle_s) & np.isfinite(est.q[:, 0])
             if mask.any():
-                nees = _nees(res, idx, truth, mask)
+                err12, P12 = _mekf_errors(res, idx, truth, mask)
+                nees = _nees(err12, P12)
                 entry["nees_mean_12"] = float(np.mean(nees))
                 entry["_nees_epochs"] = nees  # per settled epoch; aggregated, not kept per run
-                entry["_z2"] = _z2(res, idx, truth, mask)
+                entry["_z2"] = _z2(err12, P12)
         out[name] = entry
     return out
 

@@ -134,10 +134,11 @@ def pose_session(session_path: str | Path, cal_path: str | Path, out_dir: str | 
     from visnav_lab.calib import load
     from visnav_lab.case.tables import calibration_sum_threshold
     from visnav_lab.nav.bounds import (
-        information,
+        information_from_jacobian,
         invert_information,
         sigma_attitude_deg,
     )
+    from visnav_lab.nav.measurement import jacobian
     from visnav_lab.session import read_session
 
     session_path, cal_path = Path(session_path), Path(cal_path)
@@ -229,9 +230,8 @@ def pose_session(session_path: str | Path, cal_path: str | Path, out_dir: str | 
     visible = meas.visible
     # the bound at the encoders' pose with the noise model's sigmas (a pooled sensor sigma without one)
     point_sigma = noise.get("point_sigma_m")
-    info = information(C_enc, p_true, lab_beacons, sensor, mask=visible)
-    if point_sigma is not None:
-        info = _weighted_information(C_enc, p_true, lab_beacons, sensor, visible, point_sigma)
+    info = information_from_jacobian(jacobian(C_enc, p_true, lab_beacons, sensor),
+                                     sensor.sigma_m if point_sigma is None else point_sigma, visible)
     crb_att = sigma_attitude_deg(invert_information(info))
 
     within = np.abs(err) <= 3 * sig_ang
@@ -500,16 +500,6 @@ def _fit_noise(meas: Measurements, target: Target, t_off: np.ndarray, sol0: Any,
         "chi2_per_dof": float(np.sum(np.asarray(sol.chi2)[ok]) / dof_w) if dof_w > 0 else None,
         "point_sigma_m": sigma,
     }
-
-
-def _weighted_information(C: np.ndarray, p: np.ndarray, X: np.ndarray, sensor: Sensor, mask: np.ndarray,
-                          point_sigma: np.ndarray) -> np.ndarray:
-    """Fisher information (K,6,6) wrt [phi, p] of the seen points, each with its own sigma."""
-    from visnav_lab.nav.measurement import jacobian
-
-    H = jacobian(C, p, X, sensor) / np.where(mask, point_sigma, np.inf)[..., None, None]
-    Hf = H.reshape(len(C), -1, 6)
-    return np.swapaxes(Hf, -1, -2) @ Hf
 
 
 def _cell(v: Any) -> str:
