@@ -131,8 +131,9 @@ def test_high_orders_are_usable_between_the_nodes(fitted, fitted_plain, heldout)
     assert all(s.roughness == 0 and s.cv_rms_m == s.cv_rms_plain_m for s in fitted_plain.stats)
     a, b = fitted.coefficients[top]
     assert max(np.abs(a).max(), np.abs(b).max()) < 0.1  # metres: bounded, no cancellation games
-    # fit error never increases with order without the penalty (nested least squares)
-    fits = [s.fit_rms_x_m ** 2 + s.fit_rms_y_m ** 2 for s in fitted_plain.stats]
+    # the weighted fit error never increases with order without the penalty (nested least squares)
+    w = np.ones(int(fitted_plain.used().sum())) if fitted_plain.fit_weights is None else fitted_plain.fit_weights
+    fits = [float(np.sum(w * np.hypot(*fitted_plain.residuals(o)) ** 2)) for o in fitted_plain.orders]
     assert all(b <= a * (1 + 1e-6) for a, b in zip(fits, fits[1:]))
 
 

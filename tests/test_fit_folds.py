@@ -22,17 +22,17 @@ def _data(points):
     return CalibrationData.from_points(points, GEOM)
 
 
-def _no_weights(_mask):
-    return None
-
-
-def test_a_folds_training_selection_never_looks_at_its_held_out_points():
+@pytest.mark.parametrize("weighting", ["none", "light"])
+def test_a_folds_training_selection_never_looks_at_its_held_out_points(weighting):
+    """Nor do its weights: with ``light`` each fold fits the light model and its local scale to its own
+    training points (it was fitted once on every selected point, held-out ones included)."""
+    opts = FitOptions(orders=(1, 8), folds=3, weights=weighting)
     pts = make_points(step=3.0, span=50.0)  # dark points beyond the field stop: the light threshold matters
     data = _data(pts)
-    before = fold_selections(data, OPTS, _no_weights)
+    before = fold_selections(data, opts)
     # fold 0's held-out points: the fit's own draw over the candidates (in front, finite, not saturated)
     pool = np.flatnonzero(candidates(data))
-    draw = np.random.default_rng(OPTS.seed).permutation(len(pool)) % OPTS.folds
+    draw = np.random.default_rng(opts.seed).permutation(len(pool)) % opts.folds
     pool_test = np.zeros(len(data.vx), bool)
     pool_test[pool[draw == 0]] = True
     changed = _data({k: v.copy() for k, v in pts.items()})
@@ -40,8 +40,13 @@ def test_a_folds_training_selection_never_looks_at_its_held_out_points():
     changed.light[pool_test] *= 1e-3  # held-out points made dark...
     bad = np.flatnonzero(lit_test)[:20]
     changed.vx[bad] += 0.05  # ...and some gross outliers among them
-    after = fold_selections(changed, OPTS, _no_weights)
+    after = fold_selections(changed, opts)
     assert np.array_equal(after[0][0], before[0][0])  # fold 0's training selection: unchanged
+    if weighting == "none":
+        assert before[0][3] is None and after[0][3] is None
+    else:  # fold 0's weights: the same (to rounding), although its held-out points' light and voltages changed
+        assert np.allclose(after[0][3], before[0][3], rtol=1e-9)
+        assert not np.allclose(after[1][3][:50], before[1][3][:50], rtol=1e-3)  # fold 1 trains on them
     assert not after[0][1].any() and before[0][1].any()  # its held-out points: now dark by its own rule
     assert after[0][2]["dark"] == int(pool_test.sum())
     # the other folds train on them: their light threshold and outliers follow (they are their data)
@@ -112,8 +117,8 @@ def test_the_light_model_predicts_each_points_position_variance_better_than_its_
     assert abs(np.median(log_model)) < 0.5  # and it is in the right units (metres^2), not just proportional
 
 
-def test_default_is_unweighted_and_every_weighting_fits():
-    assert FitOptions().weights == "none"  # kept until the golden example is regenerated (docs/calibration.md, Weights)
+def test_default_is_the_light_model_and_every_weighting_fits():
+    assert FitOptions().weights == "light"  # the held-out gain (docs/calibration.md, Weights)
     pts = make_points(step=4.0, span=30.0)
     for w in ("none", "samples", "light"):
         res = fit_calibration(_data(pts), GEOM.focal_length_m, FitOptions(orders=(1, 6), folds=3, weights=w))

@@ -5,7 +5,9 @@ not flagged saturated: facts of each point alone).  Everything that is a
 statistic of many points is decided on the training fold only (issue 12,
 item 6): the light threshold (Otsu's split of the training sums, or
 ``--min-sum``), the gross-outlier rejection (``selection.reject_outliers`` on
-the training points), and the training fold's own fit.  A held-out point is
+the training points), the weights (``--weights light``: the light model and
+its local scale fitted to the fold's lit training points; ``FoldSelection.weights``)
+and the training fold's own fit.  A held-out point is
 scored when the training fold's rules would have used it: its sum above the
 training threshold, its residual to the training fold's outlier fit below the
 training fold's outlier threshold.  One data factorisation per fold serves
@@ -39,6 +41,7 @@ class FoldSelection:
     train: NDArray[np.int64]  # training points kept by the fold's own selection
     test: NDArray[np.int64]  # held-out points the fold's rules would have used (scored)
     not_scored: dict[str, int] = field(default_factory=dict)  # held-out points its rules drop, by reason
+    weights: NDArray[np.float64] | None = None  # the fold's own weights at ``train`` (None: unweighted)
 
 
 @dataclass
@@ -88,7 +91,6 @@ def one_standard_error(orders: list[int], cv: NDArray[np.float64], se: NDArray[n
 def cross_validate(
     design: NDArray[np.float64],
     targets: NDArray[np.float64],
-    weights: NDArray[np.float64] | None,
     folds: list[FoldSelection],
     *,
     orders: list[int],
@@ -99,14 +101,14 @@ def cross_validate(
     """Score every order and roughness weight on the held-out points of every fold.
 
     ``design`` and ``targets`` have one row per candidate point the folds mention (the indices of
-    ``FoldSelection``); ``weights`` likewise (normalised per training fold to mean 1)."""
+    ``FoldSelection``); each fold's own weights (``FoldSelection.weights``) are normalised to mean 1."""
     top = orders[-1]
     sq = np.zeros((len(roughness), len(orders), len(folds), 2))
     counts = np.zeros(len(folds))
     not_scored: dict[str, int] = {}
     for k, fold in enumerate(folds):
         say(f"cross-validation fold {k + 1}/{len(folds)}")
-        wk = None if weights is None else weights[fold.train] / weights[fold.train].mean()
+        wk = None if fold.weights is None else fold.weights / fold.weights.mean()
         base = data_factor(design, targets, wk, order=top, rows=fold.train)
         h_test, g_test = design[fold.test], targets[fold.test]
         counts[k] = len(fold.test)

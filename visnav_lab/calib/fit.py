@@ -52,7 +52,7 @@ from visnav_lab.calib.weights import WEIGHTINGS, light_variance_m2, noise_rms_m
 from visnav_lab.errors import VisnavError
 from visnav_lab.rig import Geometry
 
-DEFAULT_WEIGHTS = "none"  # light gains 3-11 % held out (docs/calibration.md, Weights); kept until the golden is remade
+DEFAULT_WEIGHTS = "light"  # gains 3-23 % between nodes over "none" (docs/calibration.md, Weights)
 USABLE_RATIO = 2.0  # a forced order is usable when its CV RMS in excess of the noise is within this x the best's
 ROUGHNESS_GRID: tuple[float, ...] = (0.0,) + tuple(float(10.0 ** (e / 2)) for e in range(-8, 1))
 """The roughness weights mu cross-validation chooses from, per order (``lsq.regularise``): none, and
@@ -170,6 +170,7 @@ class FitResult:
     cv_not_scored: dict[str, int] = field(default_factory=dict)  # held-out points the folds' own rules dropped
     noise_m: float = math.nan  # measurement noise per axis in metres from the sample variances (weights.noise_rms_m)
     cv_train_points: float = math.nan  # mean training points per cross-validation fold (FitResult.error_estimate_m)
+    fit_weights: NDArray[np.float64] | None = None  # the full fit's weights at the used points, mean 1 (None: unweighted)
     _domain: Domain | None = field(default=None, repr=False, compare=False)
 
     def excess_m(self, s: OrderStats) -> float:
@@ -378,17 +379,22 @@ def _weights(variance: NDArray | None, mask: NDArray[np.bool_]) -> NDArray | Non
 
 
 def fit_variance(data: CalibrationData, selected: NDArray[np.bool_], weighting: str) -> NDArray | None:
-    """The per-point variance the weights are 1 / of (``weights``; None: unweighted)."""
+    """The per-point variance the weights are 1 / of (``weights``; None: unweighted), at every point, from the
+    statistics of the ``selected`` points only (``light``: the model and its local scale fitted to them; None
+    when they are too few for it, fewer than 9)."""
     if weighting not in WEIGHTINGS:
         raise VisnavError(f"--weights {weighting}: expected one of {', '.join(WEIGHTINGS)}")
     if weighting == "none" or data.variance is None:
         return None
     if weighting == "samples":
         return data.variance
-    var = np.full(len(data.vx), np.nan)
     s = selected
-    var[s] = light_variance_m2(data.light[s], data.variance[s], data.vx[s], data.vy[s], data.gx[s], data.gy[s])
-    return np.where(np.isfinite(var), var, np.nanmedian(var[s]))  # points no selection uses: any value
+    try:
+        var = light_variance_m2(data.light[s], data.variance[s], data.vx[s], data.vy[s], data.gx[s], data.gy[s],
+                                at=(data.light, data.vx, data.vy))
+    except ValueError:  # too few points (< 9) for the light model and its local scale: unweighted
+        return None
+    return np.where(np.isfinite(var) & (var > 0), var, np.nanmedian(var[s]))  # dark or non-finite: no fit uses them
 
 
 @dataclass(frozen=True)
@@ -442,10 +448,11 @@ def candidates(data: CalibrationData) -> NDArray[np.bool_]:
     return ok
 
 
-def fold_selections(data: CalibrationData, options: FitOptions,
-                    weights: Callable[[NDArray[np.bool_]], NDArray | None]) -> list[tuple[NDArray, NDArray, dict]]:
+def fold_selections(data: CalibrationData, options: FitOptions) -> list[tuple[NDArray, NDArray, dict, NDArray | None]]:
     """Per fold: (training mask kept by the training fold's own selection, held-out mask its rules
-    would use, held-out points they drop by reason).  Folds are drawn over ``candidates``."""
+    would use, held-out points they drop by reason, the fold's weights at its kept training points or None).
+    Folds are drawn over ``candidates``.  The weights (``options.weights``) are the fold's own: the light
+    model and its local scale fitted to the fold's lit training points (``fit_variance``)."""
     pool = np.flatnonzero(candidates(data))
     fold_of = np.random.default_rng(options.seed).permutation(len(pool)) % options.folds
     out = []
@@ -454,6 +461,13 @@ def fold_selections(data: CalibrationData, options: FitOptions,
         train[pool[fold_of != k]] = True
         test = np.zeros(len(data.vx), bool)
         test[pool[fold_of == k]] = True
+        lit_train = select_points(data.in_front & train, data.vx, data.vy, data.light, min_sum=options.min_sum,
+                                  saturated=data.saturated).keep
+        variance = fit_variance(data, lit_train, options.weights) if lit_train.any() else None
+
+        def weights(mask: NDArray[np.bool_], variance: NDArray | None = variance) -> NDArray | None:
+            return _weights(variance, mask)
+
         sel = _select(data, train, options, weights)
         n_test = int(test.sum())
         lit = test & (data.light >= sel.sum_threshold) & (data.light > 0)
@@ -463,7 +477,8 @@ def fold_selections(data: CalibrationData, options: FitOptions,
                                options.ridge_rel, weights)
             idx = np.flatnonzero(lit)
             scored[idx[fit.residual(data, lit, weights(lit)) > sel.outlier_threshold_m]] = False
-        out.append((sel.keep, scored, {"dark": n_test - int(lit.sum()), "outlier": int(lit.sum() - scored.sum())}))
+        out.append((sel.keep, scored, {"dark": n_test - int(lit.sum()), "outlier": int(lit.sum() - scored.sum())},
+                    weights(sel.keep)))
     return out
 
 
@@ -526,12 +541,12 @@ def fit_calibration(
 
     # Cross-validation with the selection decided inside each fold (its training points only).
     say("selecting points inside each cross-validation fold")
-    folds = fold_selections(data, options, weights_of)
-    fold_top = _highest_order(min(int(train.sum()) for train, _, _ in folds), hi)
+    folds = fold_selections(data, options)
+    fold_top = _highest_order(min(int(train.sum()) for train, _, _, _ in folds), hi)
     if fold_top < hi:  # a fold's own selection kept fewer training points than the capped range assumed
         if fold_top < max(lo, 1) or (options.order is not None and options.order > fold_top):
             raise VisnavError(f"too few valid points: a cross-validation fold's own selection keeps "
-                              f"{min(int(t.sum()) for t, _, _ in folds)} training points, which determine at most "
+                              f"{min(int(t.sum()) for t, _, _, _ in folds)} training points, which determine at most "
                               f"order {fold_top}; record more points or use fewer --folds")
         note = (note + "; " if note else "") + (f"orders capped at {lo}:{fold_top}: a cross-validation fold's own "
                                                 f"selection keeps too few training points for order {hi}")
@@ -540,7 +555,7 @@ def fit_calibration(
         need = n_coeffs(hi)
         orders = list(range(lo, hi + 1))
     used = keep.copy()
-    for train, test, _ in folds:
+    for train, test, _, _ in folds:
         used |= train | test
     row_of = np.full(n_total, -1)
     row_of[used] = np.arange(int(used.sum()))
@@ -548,10 +563,9 @@ def fit_calibration(
     u, v = norm.apply(data.vx[used], data.vy[used])
     h = design_matrix(u, v, hi)
     g = np.column_stack([data.gx[used], data.gy[used]])
-    w_used = _weights(variance, used)
-    fold_sel = [FoldSelection(row_of[np.flatnonzero(train)], row_of[np.flatnonzero(test)], reasons)
-                for train, test, reasons in folds]
-    cv = cross_validate(h, g, w_used, fold_sel, orders=orders, roughness=grid, ridge_rel=options.ridge_rel, say=say)
+    fold_sel = [FoldSelection(row_of[np.flatnonzero(train)], row_of[np.flatnonzero(test)], reasons, w)
+                for train, test, reasons, w in folds]
+    cv = cross_validate(h, g, fold_sel, orders=orders, roughness=grid, ridge_rel=options.ridge_rel, say=say)
     best_w = cv.best_weight()
     if options.roughness is not None:  # --roughness MU (or off): MU at every order, as given; 0 is scored anyway
         best_w = np.full(len(orders), grid.index(float(options.roughness)))
@@ -561,7 +575,8 @@ def fit_calibration(
     # The fits on every used point: one data factorisation, one regularisation per weight chosen.
     say(f"factorising order {hi} design ({m} points x {need} coefficients)")
     rows = row_of[np.flatnonzero(keep)]
-    base = data_factor(h, g, _weights(variance, keep), order=hi, rows=rows)
+    w_keep = _weights(variance, keep)
+    base = data_factor(h, g, w_keep, order=hi, rows=rows)
     factors = {int(i): regularise(base, ridge_rel=options.ridge_rel, roughness=grid[int(i)])
                for i in sorted(set(best_w.tolist()) | {plain})}
     dof = {i: f.effective_dof() for i, f in factors.items()}
@@ -617,6 +632,7 @@ def fit_calibration(
         options=options,
         orders_note=note,
         cv_not_scored=cv.not_scored,
+        fit_weights=w_keep,
         cv_train_points=float(np.mean([len(f.train) for f in fold_sel])),
         noise_m=noise_rms_m(None if data.variance is None else data.variance[keep], data.vx[keep], data.vy[keep],
                             data.gx[keep], data.gy[keep]),
