@@ -193,42 +193,62 @@ def _merge_close(xs: Sequence[float], ys: Sequence[float], ax, px: float = MERGE
     return groups
 
 
+LABEL_DIRECTIONS = ((8, 4), (8, -4), (-8, 4), (-8, -4), (0, 9), (0, -9), (3, 9), (3, -9), (-3, 9), (-3, -9))
+"""Where a label may sit from its point (points; times ``LABEL_RADII``): beside it, above or below it,
+centred or starting just beside it."""
+LABEL_RADII = (1, 2, 3, 4, 6, 8)
+
+
 def _place_labels(ax, points: Sequence[tuple[float, float]], labels: Sequence[str], colours: Sequence[str]) -> None:
-    """Label every point directly: try offsets around it and take the first whose box stays inside the axes and
-    overlaps neither an earlier label nor a marker; a label set away from its point gets a thin leader line."""
+    """Label every point directly: try offsets around it (``LABEL_DIRECTIONS`` x ``LABEL_RADII``, nearest
+    first) and take the first whose box stays inside the axes and overlaps neither an earlier label nor a
+    marker; where none is free, the one that overlaps least.  A label set away from its point gets a thin
+    leader line.  The axes' layout must be final (``tradeoff_figure`` freezes it)."""
     renderer = ax.figure.canvas.get_renderer()
     disp = ax.transData.transform(np.asarray(points, float))
     taken: list[tuple[float, ...]] = []
     marks = [(x - 7, y - 7, x + 7, y + 7) for x, y in disp]
     axbox = ax.get_window_extent(renderer)
-    base = ((8, 4), (8, -4), (-8, 4), (-8, -4), (0, 9), (0, -9))
-    offsets = [(dx * r, dy * r) for r in (1, 2, 3, 4, 6) for dx, dy in base]
+    frame = (axbox.x0, axbox.y0, axbox.x1, axbox.y1)
+    offsets = [(dx * r, dy * r) for r in LABEL_RADII for dx, dy in LABEL_DIRECTIONS]
     for k in np.argsort([-y for _, y in disp]):  # top first
-        chosen = None
+        best: tuple[float, tuple[float, float]] | None = None
         for dx, dy in offsets:
-            far = abs(dx) + abs(dy) > 14
-            t = ax.annotate(labels[k], points[k], xytext=(dx, dy), textcoords="offset points", fontsize=7,
-                            color=colours[k], ha="left" if dx > 0 else ("right" if dx < 0 else "center"),
-                            va="bottom" if dy > 0 else "top",
-                            arrowprops=dict(arrowstyle="-", color=colours[k], lw=0.5, alpha=0.7) if far else None)
-            bb = t.get_window_extent(renderer)
-            box = (bb.x0 - 1, bb.y0 - 1, bb.x1 + 1, bb.y1 + 1)
-            inside = bb.x0 >= axbox.x0 and bb.x1 <= axbox.x1 and bb.y0 >= axbox.y0 and bb.y1 <= axbox.y1
-            clash = any(_overlap(box, o) for o in taken) or any(_overlap(box, m) for m in marks)
-            if inside and not clash:
-                chosen = box
-                break
+            t = _label(ax, labels[k], points[k], colours[k], dx, dy, leader=False)
+            bb = t.get_window_extent(renderer)  # the text alone, not its leader line
             t.remove()
-        if chosen is None:  # nowhere free: the nearest place (still labelled)
-            t = ax.annotate(labels[k], points[k], xytext=(8, 4), textcoords="offset points", fontsize=7,
-                            color=colours[k], ha="left", va="bottom")
-            bb = t.get_window_extent(renderer)
-            chosen = (bb.x0, bb.y0, bb.x1, bb.y1)
-        taken.append(chosen)
+            box = (bb.x0 - 1, bb.y0 - 1, bb.x1 + 1, bb.y1 + 1)
+            cost = (_area(box) - _intersection(box, frame)
+                    + sum(_intersection(box, o) for o in taken) + sum(_intersection(box, m) for m in marks))
+            if best is None or cost < best[0]:
+                best = (cost, (dx, dy))
+            if cost == 0:
+                break
+        assert best is not None
+        t = _label(ax, labels[k], points[k], colours[k], *best[1], leader=False)
+        bb = t.get_window_extent(renderer)
+        t.remove()
+        _label(ax, labels[k], points[k], colours[k], *best[1])
+        taken.append((bb.x0 - 1, bb.y0 - 1, bb.x1 + 1, bb.y1 + 1))
 
 
-def _overlap(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
-    return not (a[2] <= b[0] or b[2] <= a[0] or a[3] <= b[1] or b[3] <= a[1])
+def _label(ax, text: str, point: tuple[float, float], colour: str, dx: float, dy: float, *, leader: bool = True):
+    """One label at (dx, dy) points from ``point``, aligned away from it; a leader line when it is far
+    (and ``leader``: without one, the annotation's extent is its text's)."""
+    far = leader and abs(dx) + abs(dy) > 14
+    return ax.annotate(text, point, xytext=(dx, dy), textcoords="offset points", fontsize=7, color=colour,
+                       ha="left" if dx > 0 else ("right" if dx < 0 else "center"),
+                       va="bottom" if dy > 0 else "top",
+                       arrowprops=dict(arrowstyle="-", color=colour, lw=0.5, alpha=0.7) if far else None)
+
+
+def _area(a: tuple[float, ...]) -> float:
+    return max(0.0, a[2] - a[0]) * max(0.0, a[3] - a[1])
+
+
+def _intersection(a: tuple[float, ...], b: tuple[float, ...]) -> float:
+    """Area (pixels^2) two boxes (x0, y0, x1, y1) share."""
+    return max(0.0, min(a[2], b[2]) - max(a[0], b[0])) * max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
 
 
 def _short(method: str) -> str:
@@ -236,13 +256,18 @@ def _short(method: str) -> str:
 
 
 def tradeoff_figure(c: Comparison) -> Figure:
-    """held-out RMS xy versus model bytes and versus evaluation cost; every point labelled on the plot."""
+    """held-out RMS xy versus model bytes and versus evaluation cost; every point labelled on the plot.
+
+    Axes, ticks, legend and title are laid out first and the layout is then frozen, so that the
+    labels are placed (``_place_labels``) in the pixels the saved figure has: a constrained layout
+    run again at saving would move the points under labels placed for an earlier layout."""
     ok = _ok(c)
     fig = _figure(FIG_WIDTH + 2.0, 5.8)
     ax_m, ax_t = fig.subplots(1, 2, sharey=True)
     rms = [S.combined(s.holdout_rms_x_m, s.holdout_rms_y_m) * UM for s in ok]
     panels = ((ax_m, [s.model_bytes for s in ok], f"{S.MODEL_BYTES} (logarithmic)"),
               (ax_t, [s.eval_ns_per_point for s in ok], f"{S.EVAL_NS} (logarithmic)"))
+    drawn = []
     for ax, xs, label in panels:
         have = [i for i, x in enumerate(xs) if x is not None and x > 0]
         if not have:
@@ -254,7 +279,22 @@ def tradeoff_figure(c: Comparison) -> Figure:
         ax.set_yscale("log")
         ax.set_xlim(x.min() / 2.5, x.max() * 2.5)
         ax.set_ylim(y.min() / 1.6, y.max() * 1.6)
-        fig.canvas.draw()  # fix the transforms before measuring distances and labels
+        ax.set_xlabel(label)
+        ax.grid(True, which="both", lw=0.3, alpha=0.5)
+        plain_log_ticks(ax.xaxis, steps_up_to_decades=2.5)  # wide axis labels: 1-2-5 only on short spans
+        plain_log_ticks(ax.yaxis)
+        drawn.append((ax, have, x, y))
+    ax_m.set_ylabel(f"{S.HO_RMS_XY} (µm, logarithmic)")
+    handles = [ax_m.scatter([], [], color=GROUP_COLOURS[g], marker=GROUP_MARKERS[g], edgecolors="k", linewidths=0.4,
+                            s=60 if g == "chebyshev" else 30, label=name)
+               for g, name in (("chebyshev", "global Chebyshev (reference)"), ("opencv", "OpenCV lens models"),
+                               ("hybrid", "lens model + low-order correction"), ("interpolation", "interpolation"),
+                               ("local", "local patches"))]
+    fig.legend(handles=handles, loc="outside lower center", ncols=5, fontsize=8, frameon=False)
+    fig.suptitle("Accuracy versus memory and evaluation cost (points that coincide share one marker and label)")
+    fig.canvas.draw()  # the final layout ...
+    fig.set_layout_engine("none")  # ... kept: the transforms below are the saved figure's
+    for ax, have, x, y in drawn:
         groups = _merge_close(x, y, ax)
         pts, labels, colours = [], [], []
         for g in groups:
@@ -269,18 +309,6 @@ def tradeoff_figure(c: Comparison) -> Figure:
             labels.append(" / ".join(names))
             colours.append(colour)
         _place_labels(ax, pts, labels, colours)
-        ax.set_xlabel(label)
-        ax.grid(True, which="both", lw=0.3, alpha=0.5)
-        plain_log_ticks(ax.xaxis, steps_up_to_decades=2.5)  # wide axis labels: 1-2-5 only on short spans
-        plain_log_ticks(ax.yaxis)
-    ax_m.set_ylabel(f"{S.HO_RMS_XY} (µm, logarithmic)")
-    handles = [ax_m.scatter([], [], color=GROUP_COLOURS[g], marker=GROUP_MARKERS[g], edgecolors="k", linewidths=0.4,
-                            s=60 if g == "chebyshev" else 30, label=name)
-               for g, name in (("chebyshev", "global Chebyshev (reference)"), ("opencv", "OpenCV lens models"),
-                               ("hybrid", "lens model + low-order correction"), ("interpolation", "interpolation"),
-                               ("local", "local patches"))]
-    fig.legend(handles=handles, loc="outside lower center", ncols=5, fontsize=8, frameon=False)
-    fig.suptitle("Accuracy versus memory and evaluation cost (points that coincide share one marker and label)")
     return fig
 
 
