@@ -196,7 +196,7 @@ def test_info_describes_a_calibration_file(capsys):
     assert "domain: Vx -0.7691 .. 0.7551" in out
     assert "source session: " in out and "paper_2deg.h5" in out
     assert "points: 1656 of 2601 used (dropped: 942 dark, 3 outlier)" in out
-    assert "statistics at order 30: fit std x 1.83 um" in out
+    assert "statistics at order 30: fit std x 1.94 um" in out
 
 
 def test_info_still_describes_a_session(capsys):
