@@ -10,9 +10,11 @@ them back, and after a device reset (a new SESSION id) re-applies its settings.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections import deque
+from collections.abc import Iterator, Sequence
 from typing import Any, NamedTuple
 
 from drivers import visnav_commands as vc
@@ -72,6 +74,9 @@ class VisnavPsd(Instrument):
         self.settings_wanted: dict[str, Any] = {}
         self.session = ""
         self.stale_replies = 0
+        self._fresh_after = ""
+        """Tag prefix of the START reply awaited: samples decoded before it are dropped (taken before
+        START, e.g. by a stream a failed STOP left running), the sequence and clock restart at it."""
 
     # -- lifecycle -------------------------------------------------------------------------
     def quiesce(self) -> None:
@@ -110,6 +115,11 @@ class VisnavPsd(Instrument):
         for frame in self.decoder.feed(data):
             if isinstance(frame, Reply):
                 self._replies.append(frame.text)
+                if self._fresh_after and frame.text.startswith(self._fresh_after):
+                    self._fresh_after = ""  # START's reply: what follows was sampled after START
+                    self.samples.clear()
+                    self.sequence.reset()
+                    self._clock.reset()
             else:
                 self._accept(frame, fs)
 
@@ -138,6 +148,65 @@ class VisnavPsd(Instrument):
                 self.stale_replies += 1
             self._pump(deadline, command)
 
+    def _await_replies(self, tags: Sequence[int], deadline: float, command: str) -> dict[int, str]:
+        """The replies to ``tags`` that arrive by ``deadline`` (any order; others are stale)."""
+        want = {f"@{t} ": t for t in tags}
+        got: dict[int, str] = {}
+        while True:
+            while self._replies:
+                text = self._replies.popleft()
+                tag = want.get(text[:text.find(" ") + 1])
+                if tag is None or tag in got:
+                    self.stale_replies += 1
+                else:
+                    got[tag] = text
+            if len(got) == len(want):
+                return got
+            try:
+                self._pump(deadline, command)
+            except DeviceTimeout as exc:
+                if type(exc) is not DeviceTimeout:
+                    raise
+                return got
+
+    def commands(self, texts: Sequence[str]) -> list[str]:
+        """Several commands in one write, their replies collected together: one round trip.
+
+        The protocol accepts commands at any time and answers each line once with its tag, so
+        commands may be pipelined.  A command whose reply is missing, garbled or ``ERR 1``/``ERR 2``
+        is sent again on its own (``command``, with its retries), in order, after the batch; so use
+        this only for commands that may run twice (queries, ``START``).  Other ``ERR`` replies raise
+        DeviceErrorReply, as ``command`` does.
+        """
+        tags = [self._next_tag() for _ in texts]
+        for text, tag in zip(texts, tags):
+            if text == "START":
+                self._fresh_after = f"@{tag} "
+        label = "; ".join(texts)
+        replies: dict[int, str] = {}
+        try:
+            self._write(b"".join(format_command(t, tag) for t, tag in zip(texts, tags)), label)
+            replies = self._await_replies(tags, time.monotonic() + self.timeout_s, label)
+        except DeviceTimeout as exc:  # the link was lost mid-batch: every command goes again alone
+            self.transport.log.info("%s: %s (batch)", self.transport.label, exc)
+        out: list[str] = []
+        for text, tag in zip(texts, tags):
+            reply = replies.get(tag)
+            parsed = None
+            if reply is not None:
+                try:
+                    parsed = parse_reply(reply)
+                except ValueError as exc:
+                    raise ProtocolError(str(exc), port=self.transport.label, command=text) from None
+                if not parsed.ok and parsed.code not in self._RETRY_CODES:
+                    raise DeviceErrorReply(parsed.code, parsed.message, port=self.transport.label, command=text)
+            if parsed is not None and parsed.ok:
+                out.append(parsed.value)
+            else:
+                self.recoveries["command retried"] += 1
+                out.append(self.command(text))
+        return out
+
     def command(self, text: str) -> str:
         """Send one command; return the reply value after ``OK``.
 
@@ -150,6 +219,8 @@ class VisnavPsd(Instrument):
             if attempt:
                 self.recoveries["command retried"] += 1
             tag = self._next_tag()
+            if text == "START":
+                self._fresh_after = f"@{tag} "
             try:
                 self._write(format_command(text, tag), text)
                 reply = self._await_reply(tag, time.monotonic() + self.timeout_s, text)
@@ -233,34 +304,73 @@ class VisnavPsd(Instrument):
         """After a power cycle (a new SESSION id) restore the remembered settings."""
         session = self.command("SESSION?")
         if self.session and session != self.session:
-            self.transport.log.info("%s: device reset (session %s -> %s); re-applying settings",
-                                    self.transport.label, self.session, session)
-            self.recoveries["settings re-applied after a reset"] += 1
-            self.streaming = False
-            self._apply(set(self.settings_wanted))
-            self.session = self.command("SESSION?")
+            self._restore_after_reset(session)
             return True
         self.session = session
         return False
 
+    def _restore_after_reset(self, session: str) -> None:
+        """The device came back with ``session`` (a reset): not streaming, settings re-applied."""
+        self.transport.log.info("%s: device reset (session %s -> %s); re-applying settings",
+                                self.transport.label, self.session, session)
+        self.recoveries["settings re-applied after a reset"] += 1
+        self.streaming = False
+        self._apply(set(self.settings_wanted))
+        self.session = self.command("SESSION?")
+
     def start(self) -> None:
-        """Start streaming (restores settings first if the device was reset)."""
-        self._reapply_if_reset()
+        """Start streaming (restores settings first if the device was reset).
+
+        One round trip: ``SESSION?``, ``RATE?``, ``BEACONS?`` and ``START`` go out together.  If the
+        session id shows a reset, the stream that START began on the power-on defaults is stopped,
+        the settings are re-applied and the stream is started again.
+        """
         self.samples.clear()
-        self._start_stream()
+        session, rate, beacons, _ = self.commands(["SESSION?", "RATE?", "BEACONS?", "START"])
+        self.streaming = True
+        if self.session and session != self.session:
+            self.stop()  # the START above ran on the power-on defaults
+            self._restore_after_reset(session)
+            self.samples.clear()
+            self._start_stream()
+            return
+        self.session = session
+        self.rate_hz = int(rate)
+        self.beacons = tuple(int(b) for b in beacons.split(","))
 
     def _start_stream(self) -> None:
         self.rate_hz = int(self.command("RATE?"))
         self.beacons = tuple(int(b) for b in self.command("BEACONS?").split(","))
-        self.sequence.reset()
-        self._clock.reset()
-        self.command("START")
+        self.command("START")  # its reply restarts the sequence tracker and the clock (_decode)
         self.streaming = True
 
     def stop(self) -> None:
         """Stop streaming; samples that arrived before the reply stay queued."""
         self.command("STOP")
         self.streaming = False
+
+    @contextlib.contextmanager
+    def stream(self) -> Iterator[None]:
+        """Keep the stream running over a block of reads: one START and one STOP for all of them
+        instead of one pair per ``read`` (nothing is started if the stream already runs).
+
+        On an error inside the block the stream is still stopped if the device answers; if it does
+        not, the driver forgets it was streaming, so the next ``start`` begins a fresh stream (samples
+        before its START reply are dropped).
+        """
+        if self.streaming:
+            yield
+            return
+        self.start()
+        try:
+            yield
+        except BaseException:
+            try:
+                self.stop()
+            except DriverError:
+                self.streaming = False
+            raise
+        self.stop()
 
     def read_samples(self, n: int, *, beacon: int | None = None,
                      timeout_s: float | None = None) -> list[BeaconSample]:
@@ -270,25 +380,38 @@ class VisnavPsd(Instrument):
         rate in force. If samples stop coming, checks once for a device reset and
         restarts the stream.
         """
-        if beacon is not None and self.streaming and beacon not in self.beacons:
-            raise ValueError(f"beacon {beacon} is not enabled (enabled: {self.beacons})")
+        return self._collect(n, None if beacon is None else (beacon,), timeout_s)[beacon]
+
+    def _collect(self, n: int, beacons: Sequence[int] | None,
+                 timeout_s: float | None) -> dict[int | None, list[BeaconSample]]:
+        """``n`` queued or arriving samples of each of ``beacons`` (None: of any beacon, under key None)."""
+        if beacons is not None and self.streaming:
+            for beacon in beacons:
+                if beacon not in self.beacons:
+                    raise ValueError(f"beacon {beacon} is not enabled (enabled: {self.beacons})")
         timeout = self.timeout_s + 1.5 * n / self.rate_hz if timeout_s is None else timeout_s
-        out: list[BeaconSample] = []
+        out: dict[int | None, list[BeaconSample]] = (
+            {None: []} if beacons is None else {int(b): [] for b in beacons})
+        short = len(out)  # how many lists still hold fewer than n
         recovered = False
         deadline = time.monotonic() + timeout
         while True:
-            while self.samples and len(out) < n:
-                s = self.samples.popleft()
-                if beacon is None or s.beacon == beacon:
-                    out.append(s)
-            if len(out) >= n:
+            queue = self.samples
+            while queue and short:
+                s = queue.popleft()
+                got = out.get(s.beacon if beacons is not None else None)
+                if got is not None and len(got) < n:
+                    got.append(s)
+                    short -= len(got) == n
+            if not short:
                 return out
             try:
                 self._pump(deadline, "read samples")
             except DeviceTimeout:
                 if recovered or not self.streaming:
+                    have = min(len(v) for v in out.values())
                     raise DeviceTimeout(self.transport.label, "read samples", timeout,
-                                        reason=f"got {len(out)} of {n} samples within {timeout:g} s"
+                                        reason=f"got {have} of {n} samples within {timeout:g} s"
                                         ) from None
                 recovered = True
                 if self._reapply_if_reset() or self.command("STREAM?") != "1":
@@ -297,17 +420,19 @@ class VisnavPsd(Instrument):
 
     def read(self, n: int = 10, *, beacon: int = 0, timeout_s: float | None = None) -> PsdReading:
         """Average ``n`` fresh samples of one beacon (starting and stopping the stream if idle)."""
-        was_streaming = self.streaming
-        if not was_streaming:
-            self.start()
-        else:
-            self.samples.clear()
-        try:
-            ss = self.read_samples(n, beacon=beacon, timeout_s=timeout_s)
-        finally:
-            if not was_streaming:
-                self.stop()
-        return average(ss)
+        return self.read_each(n, (beacon,), timeout_s=timeout_s)[0]
+
+    def read_each(self, n: int, beacons: Sequence[int], *,
+                  timeout_s: float | None = None) -> list[PsdReading]:
+        """Average ``n`` fresh samples of each of ``beacons``, all from one stretch of the stream
+        (the electronics sample every enabled beacon at each instant), so reading k beacons takes
+        as long as reading one; the stream is started and stopped around it if idle."""
+        fresh = not self.streaming  # a new stream holds only samples taken after its START
+        with self.stream():
+            if not fresh:
+                self.samples.clear()
+            got = self._collect(n, beacons, timeout_s)
+        return [average(got[int(b)]) for b in beacons]
 
 
 def average(ss: list[BeaconSample]) -> PsdReading:

@@ -21,12 +21,16 @@ from drivers.visnav_frames import (
     FLAG_LOW_SIGNAL,
     FLAG_OVERRUN,
     FLAG_SATURATED,
+    SAMPLE_FRAME_LEN,
     SEQ_MODULUS,
     TIMESTAMP_MODULUS,
     Sample,
     encode_reply,
     encode_sample,
 )
+
+LINK_FRAMES_PER_S = vc.BAUDRATE / (10 * SAMPLE_FRAME_LEN)
+"""SAMPLE frames a 921600-baud 8N1 link carries per second of wall time (2972.9)."""
 
 MODEL = "VBE-8"
 VENDOR = "VISNAV"
@@ -77,7 +81,13 @@ def _int(text: str, lo: int, hi: int, what: str) -> int:
 
 class VisnavEmulator:
     """The beacon electronics. The server passes wall time; ``clock`` maps it to simulated
-    seconds, which drive the sample schedule, the timestamps and the light source."""
+    seconds, which drive the sample schedule, the timestamps and the light source.
+
+    The link is not time-scaled: frames leave at most at the 921600-baud link's rate of wall time
+    (``LINK_FRAMES_PER_S``, the device's output FIFO holding ``max_backlog_s`` of samples), so with a
+    time scale above ~10 (3 beacons at 100 Hz) the sample schedule outruns the link and older samples
+    are dropped with OVERRUN, as a real device's overflowing FIFO would; at time scale 1 every
+    allowed RATE x beacons (<= 2900 frames/s) fits.  A frame is computed only if it is sent."""
 
     def __init__(self, light: LightSource | None = None, *, clock: SimClock | None = None,
                  serial: str = "VBE8-000042", max_backlog_s: float = 0.25, seed: int = 0) -> None:
@@ -99,6 +109,8 @@ class VisnavEmulator:
         self._next_period = 0
         self._seq = 0
         self._overrun = False
+        self._link_t: float | None = None  # wall time the link's frame credit was last counted
+        self._link_credit = 0.0
 
     def receive(self, data: bytes, now: float) -> bytes:
         """Host bytes in; samples due by now, then the replies of any complete lines."""
@@ -120,20 +132,34 @@ class VisnavEmulator:
         return b"".join(out)
 
     def poll(self, now: float) -> bytes:
-        """Every sample frame due by ``now``; a backlog beyond ``max_backlog_s`` is dropped."""
+        """Every sample frame due by ``now`` that the link can carry; older ones beyond the backlog
+        (``max_backlog_s``) or beyond what the link carried since the last frames are dropped."""
         if not self.streaming:
             return b""
+        wall = now
         now = self.clock.sim(now)
         cfg = self.config
         due = math.floor((now - self._t0) * cfg.rate_hz + 1e-9) + 1
         if due <= self._next_period:
             return b""
+        n_beacons = len(cfg.beacons)
         max_periods = max(1, int(self.max_backlog_s * cfg.rate_hz))
-        if due - self._next_period > max_periods:
-            skipped = due - self._next_period - max_periods
+        fifo = max_periods * n_beacons
+        if self._link_t is None:
+            credit = float(fifo)
+        else:
+            credit = min(float(fifo), self._link_credit + (wall - self._link_t) * LINK_FRAMES_PER_S)
+        self._link_t = wall
+        sendable = min(max_periods, int(credit // n_beacons))
+        if sendable == 0:  # the link is still busy with the last frames
+            self._link_credit = credit
+            return b""
+        if due - self._next_period > sendable:
+            skipped = due - self._next_period - sendable
             self._next_period += skipped
-            self._seq = (self._seq + skipped * len(cfg.beacons)) % SEQ_MODULUS
+            self._seq = (self._seq + skipped * n_beacons) % SEQ_MODULUS
             self._overrun = True
+        self._link_credit = credit - (due - self._next_period) * n_beacons
         frames = []
         for j in range(self._next_period, due):
             t_rel = j / cfg.rate_hz
@@ -252,6 +278,7 @@ class VisnavEmulator:
                 self._next_period = 0
                 self._seq = 0
                 self._overrun = False
+                self._link_t = None
             return "OK"
         if name == "STOP":
             self.streaming = False

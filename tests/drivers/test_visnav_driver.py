@@ -143,3 +143,51 @@ def test_registry_probe_identifies_both_psds_and_the_wrong_one_fails_clearly():
         for name, url in (("kpa101", vis.url), ("visnav", kpa.url)):
             info, err = registry.probe(name, url, registry.line_settings(name, timeout_s=0.1))
             assert info is None and url in err and "no reply" in err
+
+
+class ChunkRecorder(Recorder):
+    """Also keeps each chunk the emulator received (one host write arrives as one chunk)."""
+
+    def __init__(self, device) -> None:
+        super().__init__(device)
+        self.chunks: list[bytes] = []
+
+    def receive(self, data: bytes, now: float) -> bytes:
+        self.chunks.append(bytes(data))
+        return super().receive(data, now)
+
+
+def test_a_read_costs_two_round_trips_and_every_beacon_is_read_from_one_stream():
+    rec = ChunkRecorder(VisnavEmulator(fixed_light(SPOTS)))
+    with DeviceServer(rec) as srv, VisnavPsd(srv.url) as drv:
+        drv.configure(beacons=[0, 1, 5], rate_hz=500)
+        rec.chunks.clear()
+        readings = drv.read_each(20, [5, 0, 1])
+        assert not drv.streaming
+        for r, k in zip(readings, (5, 0, 1)):
+            assert r.n_samples == 20 and (r.vx, r.vy, r.sum) == pytest.approx(
+                (SPOTS[k].vx, SPOTS[k].vy, SPOTS[k].sum), abs=1e-6)
+        # the start's four commands pipelined in one write, then STOP
+        first = rec.chunks[0].decode()
+        assert [line.split(" ", 1)[1] for line in first.splitlines()] == ["SESSION?", "RATE?", "BEACONS?", "START"]
+        assert b"".join(rec.chunks).count(b"START") == 1 and rec.chunks[-1].endswith(b"STOP\n")
+        with drv.stream():  # several reads, one START and one STOP
+            assert drv.streaming
+            a = drv.read(5, beacon=0)
+            b = drv.read_each(5, [1])[0]
+        assert not drv.streaming and a.vx == pytest.approx(0.5, abs=1e-6) and b.vy == pytest.approx(0.6, abs=1e-6)
+        assert b"".join(rec.chunks).count(b"START") == 2 and b"".join(rec.chunks).count(b"STOP") == 2
+
+
+def test_samples_before_the_start_reply_are_never_read():
+    """A stream a failed STOP left running: what it sent before START's reply is dropped, not read."""
+    import time
+
+    with DeviceServer(VisnavEmulator(fixed_light(SPOTS))) as srv, VisnavPsd(srv.url) as drv:
+        drv.command("START")  # the device streams; the driver does not know (as after a lost STOP)
+        time.sleep(0.3)  # 30 samples wait unread on the link
+        drv.start()  # START is a no-op on a streaming device: timestamps keep counting from the first
+        ss = drv.read_samples(10)
+        drv.stop()
+    assert min(s.t_s for s in ss) >= 0.29  # every sample read was taken after this START
+    assert [s.seq for s in ss] == list(range(ss[0].seq, ss[0].seq + 10))

@@ -9,7 +9,7 @@ import serial
 
 from drivers.emulators.clock import SimClock
 from drivers.emulators.server import DeviceServer
-from drivers.emulators.visnav import VisnavEmulator
+from drivers.emulators.visnav import LINK_FRAMES_PER_S, VisnavEmulator
 from drivers.psd_signals import Spot, fixed_light
 from drivers.visnav_frames import (
     FLAG_LOW_SIGNAL,
@@ -126,3 +126,24 @@ def test_time_scale_speeds_up_the_sample_clock():
         frames = FrameDecoder().feed(port.read(1000000))
     n = sum(isinstance(f, Sample) for f in frames)
     assert 400 <= n <= 700  # 1.0 s wall x 5 x 100 Hz ~= 500 (at time scale 1: ~100)
+
+
+def test_the_link_carries_no_more_frames_than_921600_baud_allow_in_wall_time():
+    """Time-scaled, the schedule outruns the link: the newest samples go, older ones are dropped with
+    OVERRUN; at time scale 1 the link's limit (2900 frames/s) always fits and nothing is dropped."""
+    fast = VisnavEmulator(LIGHT, clock=SimClock(time_scale=400.0, origin=0.0))
+    ask(fast, b"BEACONS 0,1,2\n")
+    ask(fast, b"START\n")
+    frames = FrameDecoder().feed(b"".join(fast.poll(k * 0.001) for k in range(1, 1001)))  # 1 s wall
+    fifo = 25 * 3  # 0.25 s of 3 beacons at 100 Hz, sent at once after START
+    assert len(frames) <= LINK_FRAMES_PER_S + fifo + 3
+    assert len(frames) >= 0.9 * LINK_FRAMES_PER_S  # the link is kept busy
+    assert frames[-1].timestamp_us == 400 * 1_000_000  # the last one sent is the newest sample due
+    assert any(f.flags & FLAG_OVERRUN for f in frames)
+    real = emulator()
+    ask(real, b"BEACONS 0,1,2,3,4,5,6,7\n")
+    ask(real, b"RATE 362\n")
+    ask(real, b"START\n")
+    frames = FrameDecoder().feed(b"".join(real.poll(k * 0.001) for k in range(1, 2001)))  # 2 s
+    assert [f.seq for f in frames] == list(range(len(frames))) and len(frames) == 8 * 725
+    assert not any(f.flags & FLAG_OVERRUN for f in frames)

@@ -15,6 +15,7 @@ emulators and the replay backend all run it unchanged.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
@@ -57,6 +58,11 @@ class Gimbal(Protocol):
 
 
 class Psd(Protocol):
+    """What the sequencer reads: ``read(n, beacon=)``.  A streaming readout (the VISNAV electronics)
+    may also offer ``stream()``, a context that keeps its stream running over a point's reads, and
+    ``read_each(n, beacons)``, every beacon's reading from the same stretch of the stream; the
+    sequencer uses them when they exist."""
+
     def read(self, n: int = 1, *, beacon: int = 0) -> PsdReading: ...
 
 
@@ -195,23 +201,11 @@ class Sequencer:
         self._check()
         t_done = time.monotonic()
         self._sleep(self.settle_s)
-        first = self.plan.beacons[0]
-        prev = self.psd.read(1, beacon=first)
-        for _ in range(SETTLE_READS):
-            self._check()
-            if prev.sum < self.low_signal_sum:
-                break  # dark: nothing to settle on
-            cur = self.psd.read(1, beacon=first)
-            if abs(cur.vx - prev.vx) < self.tolerance and abs(cur.vy - prev.vy) < self.tolerance:
-                break
-            prev = cur
-        else:
-            self._event("settle", f"PSD did not settle within {SETTLE_READS} reads; recording anyway", k)
-        settle = (time.monotonic() - t_done) * self.time_scale
-        readings = []
-        for beacon in self.plan.beacons:
-            readings.append((beacon, self.psd.read(self.samples, beacon=beacon)))
-            self._check()
+        stream = getattr(self.psd, "stream", None)  # one START/STOP per point, not one per read
+        with stream() if stream is not None else contextlib.nullcontext():
+            self._settle(k)
+            settle = (time.monotonic() - t_done) * self.time_scale
+            readings = self._read_beacons()
         for beacon, reading in readings:  # what the session's value rules would refuse: measure again
             lit = not (reading.low_signal or reading.sum < self.low_signal_sum)
             if lit and max(abs(reading.vx), abs(reading.vy)) > VOLTAGE_LIT_MAX:
@@ -231,6 +225,34 @@ class Sequencer:
             )
             for beacon, reading in readings
         ]
+
+    def _settle(self, k: int) -> None:
+        """Read the first beacon until two consecutive readings agree within the tolerance (or dark)."""
+        first = self.plan.beacons[0]
+        prev = self.psd.read(1, beacon=first)
+        for _ in range(SETTLE_READS):
+            self._check()
+            if prev.sum < self.low_signal_sum:
+                return  # dark: nothing to settle on
+            cur = self.psd.read(1, beacon=first)
+            if abs(cur.vx - prev.vx) < self.tolerance and abs(cur.vy - prev.vy) < self.tolerance:
+                return
+            prev = cur
+        self._event("settle", f"PSD did not settle within {SETTLE_READS} reads; recording anyway", k)
+
+    def _read_beacons(self) -> list[tuple[int, PsdReading]]:
+        """Each plan beacon's averaged reading (from one stretch of the stream where the PSD can)."""
+        beacons = self.plan.beacons
+        read_each = getattr(self.psd, "read_each", None)
+        if read_each is not None and len(beacons) > 1:
+            readings = list(zip(beacons, read_each(self.samples, beacons)))
+            self._check()
+            return readings
+        readings = []
+        for beacon in beacons:
+            readings.append((beacon, self.psd.read(self.samples, beacon=beacon)))
+            self._check()
+        return readings
 
     def _arrived(self, roll: float, pitch: float) -> tuple[float, float]:
         """Encoder angles, which must agree with the command (an ASCII reply has no checksum:
