@@ -4,6 +4,9 @@
   to the plan's own motion and settling time (the emulated PSD has no
   integration time, so the plan's integration estimate is not in the
   baseline); target within 5 %;
+* visnav overhead: the same at real time through the VISNAV electronics reading three beacons
+  (the emulated electronics stream at 100 Hz, so the plan's integration time is in the baseline);
+  target within 10 %;
 * order: serpentine versus raster on the same gimbal model: the plan's motion
   time for the paper's full grid, and the measured wall time of a small grid;
   target: raster takes longer in both (ratio > 1).
@@ -64,6 +67,48 @@ def bench_sequencer_overhead() -> dict:
         "overhead_per_point_ms": 1000 * (wall - baseline) / len(plan),
         "figures": [figure(f"{len(plan)}-point sweep at real time: wall / planned motion and settling",
                            wall / baseline, "x", "<=", 1.05)],
+    }
+
+
+_VISNAV_RIG = """
+[geometry]
+focal_length_m = 0.01
+beacon_m = [1.5716, 0, 0]
+extra_beacons_m = [[1.5716, 0.25, 0.0], [1.5716, 0.0, 0.25]]
+
+[sweep]
+roll_deg = [-5.0, 5.0, 5.0]
+pitch_deg = [-5.0, 5.0, 5.0]
+beacons = [0, 1, 2]
+samples_per_point = 10
+sample_period_s = 0.01
+settle_s = 0.2
+"""
+
+
+def bench_visnav_overhead() -> dict:
+    """A 9-point, 3-beacon sweep at real time through the VISNAV electronics: wall per point against
+    the plan's motion, settling and integration (10 samples at the electronics' 100 Hz)."""
+    rig = parse_rig(_VISNAV_RIG, "<bench visnav>")
+    plan = build_plan(rig)
+    e = estimate(plan)
+    baseline = e.motion_s + e.settle_s + e.integration_s
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        out = run_sweep(rig, Path(d) / "s.h5", SweepOptions(emulate=True, psd="visnav"), handle_signals=False)
+        wall = time.perf_counter() - t0
+    if out.status != "complete":
+        raise RuntimeError(f"benchmark sweep aborted: {out.reason}")
+    return {
+        "points": len(plan),
+        "beacons": len(plan.beacons),
+        "plan_motion_settle_integration_s": baseline,
+        "wall_s": wall,
+        "ratio": wall / baseline,
+        "per_point_ms": 1000 * wall / len(plan),
+        "overhead_per_point_ms": 1000 * (wall - baseline) / len(plan),
+        "figures": [figure(f"{len(plan)}-point 3-beacon VISNAV sweep at real time: wall / planned motion, "
+                           "settling and integration", wall / baseline, "x", "<=", 1.10)],
     }
 
 

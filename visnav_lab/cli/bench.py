@@ -39,6 +39,7 @@ SUITES = {
     "high_orders": "visnav_lab.bench_calib:bench_high_orders",
     "frame_decode": "visnav_lab.bench_frames:frame_decode_benchmark",
     "sequencer_overhead": "visnav_lab.bench_sweep:bench_sequencer_overhead",
+    "visnav_sweep_overhead": "visnav_lab.bench_sweep:bench_visnav_overhead",
     "sweep_order": "visnav_lab.bench_sweep:bench_order",
     "gui_redraw": "visnav_lab.gui.bench:redraw_rate",
     "pose_vs_pnp": "visnav_lab.bench_nav:bench_pose",
