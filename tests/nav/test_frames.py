@@ -2,6 +2,7 @@
 the covariance turn against finite differences and samples of the state map."""
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from visnav_lab.nav.frames import (
@@ -45,12 +46,8 @@ def test_master_attitude_defaults_to_lvlh_and_checks_shapes():
     np.testing.assert_array_equal(q, np.tile([0.0, 0.0, 0.0, 1.0], (3, 1)))
     np.testing.assert_array_equal(w, np.zeros((3, 3)))
     bad = Measurements(t_s=np.arange(3.0), xy_m=np.zeros((3, 4, 2)), q_master=np.zeros((2, 4)))
-    try:
+    with pytest.raises(ValueError, match=r"\(3, 4\)"):
         master_attitude(bad)
-    except ValueError as exc:
-        assert "(3, 4)" in str(exc)
-    else:
-        raise AssertionError("a wrong-shaped master attitude was accepted")
 
 
 def _random_pose(rng: np.random.Generator, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -97,9 +94,5 @@ def test_covariance_turn_is_the_covariance_of_the_mapped_samples():
     # a master frame equal to LVLH leaves the covariance as it is
     ident = lvlh_to_master_covariance([0.0, 0.0, 0.0, 1.0], np.zeros(3), P, at=9)
     np.testing.assert_array_equal(ident, P)
-    try:
+    with pytest.raises(ValueError, match="n >= 15"):
         lvlh_to_master_covariance(q[0], w[0], P[:12, :12], at=9)
-    except ValueError as exc:
-        assert "n >= 15" in str(exc)
-    else:
-        raise AssertionError("a covariance too small for at=9 was accepted")

@@ -5,36 +5,19 @@ Truth comes from the simulator (two inertial two-body orbits, eq. 55 attitude), 
 
 from __future__ import annotations
 
-import functools
-import os
-import tomllib
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.stats import chi2
 
 from tests.nav.rotating_master import rotating_master_case
+from tests.nav.scenarios import LONG, lvlh_paper, scenario, sim
 from visnav_lab.nav import mekf
 from visnav_lab.nav.initial import paper_initial_state
 from visnav_lab.nav.rotations import attitude_error, quat_conj, quat_mul, quat_to_rotvec, rotvec_to_quat
-from visnav_lab.nav.scenario import parse_scenario
 from visnav_lab.nav.simulate import simulate
 from visnav_lab.nav.types import Measurements, State
-
-SCENARIOS = Path(__file__).resolve().parents[2] / "fixtures" / "scenarios"
-LONG = os.environ.get("VISNAV_LONG") == "1"
-
-
-@functools.lru_cache(maxsize=8)
-def scenario(name: str):
-    return parse_scenario(tomllib.loads((SCENARIOS / name).read_text()))
-
-
-@functools.lru_cache(maxsize=8)
-def sim(name: str, duration_s: float, seed: int):
-    return simulate(scenario(name), duration_s=duration_s, seed=seed)
 
 
 def error12(res, truth):
@@ -317,13 +300,6 @@ def test_noise_level_too_small_is_lost_track_not_silent():
 
 # -- a master frame that is not LVLH (Measurements.q_master/w_master) -----------------------------------------
 
-def _lvlh_paper(duration_s: float, seed: int):
-    """The paper scenario with the master frame = LVLH (whatever paper.toml's [master] attitude says)."""
-    doc = tomllib.loads((SCENARIOS / "paper.toml").read_text())
-    doc["master"]["attitude"] = "lvlh"
-    return simulate(parse_scenario(doc), duration_s=duration_s, seed=seed)
-
-
 def test_rotating_master_converges_within_its_covariance_and_ignoring_it_does_not():
     """A master frame turning at 1 mrad/s relative to LVLH (a tracking master turns at n = 1.1 mrad/s), truth and
     image points built with scipy and finite differences: every one of the 12 states within 3.5 of its own sigma
@@ -331,7 +307,7 @@ def test_rotating_master_converges_within_its_covariance_and_ignoring_it_does_no
     turning frame) end far outside its sigma. The master here turns w^m too (w^m = w_L^m + C w^L, not eq. 55
     between m and s): the random-walk rate model. (The simulator's tracking master keeps eq. 55 between m and s:
     the paper-scenario tests run eq. 55 through the master frame.)"""
-    s = _lvlh_paper(240.0, 1)
+    s = lvlh_paper(240.0, 1)
     assert s.meas.q_master is None
     meas, truth = rotating_master_case(s, 1e-3, 7, c0_rotvec=(0.0, np.radians(3.0), 0.0))
     st = {"rate_model": "random_walk"}

@@ -5,31 +5,17 @@ Truth comes from the simulator (two inertial two-body orbits, eq. 55 attitude), 
 
 from __future__ import annotations
 
-import functools
-import os
-import tomllib
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tests.nav.rotating_master import rotating_master_case, truth_rows
+from tests.nav.scenarios import LONG, sim
 from visnav_lab.nav import observer
 from visnav_lab.nav.initial import paper_initial_state
 from visnav_lab.nav.rotations import attitude_error, quat_mul, quat_normalize, rotvec_to_quat
-from visnav_lab.nav.scenario import parse_scenario
-from visnav_lab.nav.simulate import simulate
 from visnav_lab.nav.types import Measurements, State
-
-SCENARIOS = Path(__file__).resolve().parents[2] / "fixtures" / "scenarios"
-LONG = os.environ.get("VISNAV_LONG") == "1"
-
-
-@functools.lru_cache(maxsize=8)
-def sim(name: str, duration_s: float, seed: int):
-    scn = parse_scenario(tomllib.loads((SCENARIOS / name).read_text()))
-    return simulate(scn, duration_s=duration_s, seed=seed)
 
 
 def errors(est, truth):

@@ -5,18 +5,19 @@ filter's Monte-Carlo errors at the recursion's bound."""
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.linalg import expm
 
+from tests.nav.scenarios import lvlh_paper, lvlh_paper_scenario
 from visnav_lab.nav import bounds, orbit
+from visnav_lab.nav.attitude import eq55_matrix
 from visnav_lab.nav.initial import paper_prior_covariance
 from visnav_lab.nav.orbit import translational_matrix
 from visnav_lab.nav.rotations import quat_conj, quat_mul, quat_to_rotvec, rotvec_to_quat
-from visnav_lab.nav.scenario import boresight_dcm, parse_scenario
+from visnav_lab.nav.scenario import boresight_dcm
 from visnav_lab.nav.simulate import truth_trajectory
 from visnav_lab.nav.types import Trajectory
 
@@ -27,9 +28,7 @@ P_FIXED = np.array([94.0, 30.0, 30.0])
 @pytest.fixture(scope="module")
 def scn():
     """The paper scenario with m = LVLH (these tests treat truth p, v as LVLH ones; ``master=`` has its own)."""
-    doc = tomllib.loads(PAPER.read_text())
-    doc["master"]["attitude"] = "lvlh"
-    return parse_scenario(doc)
+    return lvlh_paper_scenario()
 
 
 def _fixed(scn, duration_s: float):
@@ -83,7 +82,7 @@ def test_information_grows_and_prior_only_adds(scn):
     t = np.arange(0, 600.25, 0.25)
     tr = truth_trajectory(scn, t)
     tg = scn.target()
-    A = scn.lam * np.linalg.inv(np.asarray(scn.inertia_s, float))
+    A = eq55_matrix(scn.inertia_s, scn.lam)
     b0 = bounds.posterior_bound(tg, tr, [300.0, 600.0], rate_matrix=A)
     bp = bounds.posterior_bound(tg, tr, [300.0, 600.0], rate_matrix=A, prior=paper_prior_covariance(tr.w_radps[0], tr.p_m[0], tr.v_mps[0]))
     for key in ("sig_att_deg", "sig_rate_degps", "sig_pos_m", "sig_vel_mps"):
@@ -103,7 +102,7 @@ def test_transition_matches_the_nonlinear_truth(scn):
     against the product of the bound's transition matrices: the linearisation (and its attitude convention)."""
     t = np.arange(0, 120.25, 0.25)
     tr = truth_trajectory(scn, t)
-    A = scn.lam * np.linalg.inv(np.asarray(scn.inertia_s, float))
+    A = eq55_matrix(scn.inertia_s, scn.lam)
     dx0 = np.concatenate([[1e-4, -2e-4, 1.5e-4], [2e-6, -1e-6, 3e-6], [0.01, -0.02, 0.015], [1e-4, 2e-4, -1e-4]])
     pert = dataclasses.replace(scn, q0=quat_mul(rotvec_to_quat(dx0[0:3]), scn.q0), w0_radps=scn.w0_radps + dx0[3:6],
                                p0_m=scn.p0_m + dx0[6:9], v0_mps=scn.v0_mps + dx0[9:12])
@@ -172,7 +171,7 @@ def test_free_rate_derivative_costs_information(scn):
     t = np.arange(0, 300.25, 0.25)
     tr = truth_trajectory(scn, t)
     tg = scn.target()
-    A = scn.lam * np.linalg.inv(np.asarray(scn.inertia_s, float))
+    A = eq55_matrix(scn.inertia_s, scn.lam)
     prior = paper_prior_covariance(tr.w_radps[0], tr.p_m[0], tr.v_mps[0])
     b12 = bounds.posterior_bound(tg, tr, [300.0], rate_matrix=A, prior=prior)
     b15 = bounds.posterior_bound(tg, tr, [300.0], rate_matrix=A, prior=prior, free_rate_derivative=True)
@@ -189,10 +188,9 @@ def test_master_frame_option_gives_the_lvlh_bound_turned_to_the_master_frame():
     1 mrad/s relative to LVLH (truth and master attitude built with scipy in tests/nav/rotating_master.py), ``master=`` gives the
     LVLH case's attitude bound, and its position/velocity covariance turned by C_L^m (v^m = C v^L - w x p^m)."""
     from tests.nav.rotating_master import rotating_master_case
-    from tests.nav.test_mekf import _lvlh_paper
     from visnav_lab.nav.rotations import quat_to_dcm, skew
 
-    s = _lvlh_paper(60.0, 1)
+    s = lvlh_paper(60.0, 1)
     meas, truth = rotating_master_case(s, 1e-3, None, c0_rotvec=(0.0, np.radians(3.0), 0.0))
     A = np.diag(0.02 / np.array([100.0, 120.0, 130.0]))
     t_eval = [20.0, 60.0]
@@ -220,9 +218,8 @@ def test_alpha_prior_lies_between_the_exact_model_and_a_free_rate_derivative():
     """The MEKF's default model (eq. 55 with a nominal inertia, alpha for the error, a prior on alpha): its bound
     is at most the free-alpha bound and at least the exact-model bound, approaching each as the prior's sigma
     grows or shrinks; misuse is refused."""
-    from tests.nav.test_mekf import _lvlh_paper
 
-    s = _lvlh_paper(120.0, 1)
+    s = lvlh_paper(120.0, 1)
     A = np.diag(0.02 / np.array([100.0, 120.0, 130.0]))
     t_eval = [120.0]
     exact = bounds.posterior_bound(s.target, s.truth, t_eval, rate_matrix=A)["sig_att_deg"][0]

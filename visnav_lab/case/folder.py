@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
@@ -18,7 +17,7 @@ from visnav_lab.case.tables import (
 )
 from visnav_lab.case.target import parse_target, target_to_toml
 from visnav_lab.errors import VisnavError
-from visnav_lab.files import check_result_dir, replace_dir
+from visnav_lab.files import check_result_dir, replace_dir, temp_beside
 from visnav_lab.nav.types import Measurements, Target, Trajectory
 
 TARGET_NAME = "target.toml"
@@ -104,7 +103,7 @@ def write_case(out_dir: str | Path, target: Target, meas: Measurements, truth: T
     if truth is not None:
         check_in_front(target, meas, truth, f"{out_dir}/{MEAS_NAME}")
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    tmp = temp_beside(out)
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     try:

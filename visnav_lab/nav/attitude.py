@@ -62,15 +62,19 @@ def relative_rate(omega_m: ArrayLike, omega_s: ArrayLike, q: ArrayLike) -> Array
 
 # --- rate models ---------------------------------------------------------------------------------------------
 
+def eq55_matrix(inertia: ArrayLike, lam: float = 0.02) -> Array:
+    """A = lambda I^-1 (3,3) of eq. 55, w' = A w."""
+    return lam * np.linalg.inv(np.asarray(inertia, float))
+
+
 def eq55_rate(w: ArrayLike, inertia: ArrayLike, lam: float = 0.02) -> Array:
     """Eq. 55: w' = lambda I^-1 w (...,3)."""
-    inv = np.linalg.inv(np.asarray(inertia, float))
-    return lam * np.einsum("ij,...j->...i", inv, np.asarray(w, float))
+    return np.einsum("ij,...j->...i", eq55_matrix(inertia, lam), np.asarray(w, float))
 
 
 def eq55_solution(w0: ArrayLike, inertia: ArrayLike, lam: float, t: ArrayLike) -> Array:
     """Exact solution of eq. 55 at times ``t``: w(t) = expm(lambda I^-1 t) w0, (K,3)."""
-    A = lam * np.linalg.inv(np.asarray(inertia, float))
+    A = eq55_matrix(inertia, lam)
     vals, vecs = np.linalg.eig(A)
     coef = np.linalg.solve(vecs, np.asarray(w0, float))
     t = np.atleast_1d(np.asarray(t, float))
@@ -115,7 +119,7 @@ EQ55_MAX_GROWTH = 100.0
 def eq55_log_growth(inertia: ArrayLike, lam: float, duration_s: float) -> float:
     """ln of the largest factor by which eq. 55 can grow |w| over ``duration_s``: the largest real part of
     the eigenvalues of lambda I^-1 times the duration (0 for lambda <= 0: no growth)."""
-    ev = np.linalg.eigvals(lam * np.linalg.inv(np.asarray(inertia, float)))
+    ev = np.linalg.eigvals(eq55_matrix(inertia, lam))
     return max(0.0, float(np.max(ev.real)) * float(duration_s))
 
 

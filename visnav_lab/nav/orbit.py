@@ -244,12 +244,18 @@ def battin_f(q: ArrayLike) -> Array:
     return q * (3 + 3 * q + q * q) / (1 + (1 + q) ** 1.5)
 
 
-def gravity_difference(r_rel: ArrayLike, R_m: ArrayLike, mu: float = MU_EARTH) -> Array:
-    """-mu [(R + r)/|R + r|^3 - R/|R|^3] with R = [R_m, 0, 0], in Battin's form (...,3)."""
+def _master_radius(r_rel: ArrayLike, R_m: ArrayLike) -> tuple[Array, Array, Array]:
+    """(r, R, R vector [R, 0, 0] in LVLH, shaped like r) for the gravity difference of eq. 14."""
     r = np.asarray(r_rel)
     R = np.asarray(R_m, dtype=r.dtype if r.dtype.kind == "f" else float)
     Rv = np.zeros_like(r)
     Rv[..., 0] = R
+    return r, R, Rv
+
+
+def gravity_difference(r_rel: ArrayLike, R_m: ArrayLike, mu: float = MU_EARTH) -> Array:
+    """-mu [(R + r)/|R + r|^3 - R/|R|^3] with R = [R_m, 0, 0], in Battin's form (...,3)."""
+    r, R, Rv = _master_radius(r_rel, R_m)
     q = np.einsum("...i,...i->...", r, r + 2 * Rv) / (R * R)
     d3 = (R * R * (1 + q)) ** 1.5
     return -mu * (r - battin_f(q)[..., None] * Rv) / d3[..., None]
@@ -257,10 +263,7 @@ def gravity_difference(r_rel: ArrayLike, R_m: ArrayLike, mu: float = MU_EARTH) -
 
 def gravity_difference_naive(r_rel: ArrayLike, R_m: ArrayLike, mu: float = MU_EARTH) -> Array:
     """The same difference as printed in eq. 14 (two large, nearly equal terms): for comparison only."""
-    r = np.asarray(r_rel)
-    R = np.asarray(R_m, dtype=r.dtype if r.dtype.kind == "f" else float)
-    Rv = np.zeros_like(r)
-    Rv[..., 0] = R
+    r, R, Rv = _master_radius(r_rel, R_m)
     Rs = Rv + r
     ns = np.sqrt(np.einsum("...i,...i->...", Rs, Rs))
     return -mu * (Rs / ns[..., None] ** 3 - Rv / (R ** 3)[..., None])

@@ -108,10 +108,22 @@ def nees_summary(per_epoch: np.ndarray, dof: int = 12) -> dict[str, Any]:
             "note": "runs independent, epochs within a run correlated: the per-epoch interval applies (see doc)"}
 
 
+def _settings(target: Any, name: str, opts: MonteCarloOptions) -> dict[str, Any]:
+    """Estimator ``name``'s settings: the target's table, ``opts.settings`` over it."""
+    return {**target.settings.get(name, {}), **opts.settings.get(name, {})}
+
+
+def _start(name: str, truth: Any, seed: int) -> Any:
+    """Estimator ``name``'s start: the paper's initial errors about the truth's first state (seed ``seed``); None
+    for glsdc (single frame)."""
+    from visnav_lab.nav.initial import paper_initial_state
+
+    return None if name == "glsdc" else paper_initial_state(truth.state(0), seed)
+
+
 def one_run(scenario_path: str, seed: int, opts: MonteCarloOptions) -> dict[str, Any]:
     """Simulate one seed and run every estimator on it: {estimator: settled statistics, speed, NEES}."""
     from visnav_lab.nav import mekf
-    from visnav_lab.nav.initial import paper_initial_state
     from visnav_lab.nav.simulate import simulate
     from visnav_lab.tasks.navigate import (
         _truth_index,
@@ -131,8 +143,7 @@ def one_run(scenario_path: str, seed: int, opts: MonteCarloOptions) -> dict[str,
     out: dict[str, Any] = {"seed": seed, "duration_s": duration,
                            "master_frame": "LVLH" if meas.q_master is None else "not LVLH (q_master)"}
     for name in opts.estimators:
-        settings = {**target.settings.get(name, {}), **opts.settings.get(name, {})}
-        init = None if name == "glsdc" else paper_initial_state(truth.state(0), seed)
+        settings, init = _settings(target, name, opts), _start(name, truth, seed)
         t0 = time.perf_counter()
         try:
             if name == "mekf":
@@ -204,6 +215,7 @@ def posterior_bound_entry(scenario_path: str, opts: MonteCarloOptions, seed: int
     in the QUANTITIES units. Only for the eq. 55 rate model (the bound's rate dynamics); else a note. Beside it:
     ``mekf_rate_model``, the bound with a free rate derivative (no eq. 55), and ``mekf_own_model``, the bound of
     the model the MEKF runs with the case's settings (:func:`_mekf_own_model`)."""
+    from visnav_lab.nav.attitude import eq55_matrix
     from visnav_lab.nav.bounds import posterior_bound
     from visnav_lab.nav.simulate import simulate
     from visnav_lab.tasks.simulate import load_scenario
@@ -219,7 +231,7 @@ def posterior_bound_entry(scenario_path: str, opts: MonteCarloOptions, seed: int
     t_settle = t[0] + opts.settle_s
     settled = t[t >= t_settle - 1e-9]
     t_eval = np.concatenate([[min(t_settle, t[-1]), t[-1]], settled])
-    A = scn.lam * np.linalg.inv(np.asarray(scn.inertia_s, float))
+    A = eq55_matrix(scn.inertia_s, scn.lam)
     mask = ~np.isnan(sim.meas.xy_m[..., 0])
 
     def at(rate_matrix: Any, free: bool, alpha_prior_sigma: Any = None) -> dict[str, Any]:
@@ -265,8 +277,7 @@ def _mekf_own_model(sim: Any, scn: Any, opts: MonteCarloOptions, A: np.ndarray,
     approximation, alpha = d w varies with w). ``inertia_rel_sigma = 0``: the exact-model bound."""
     from visnav_lab.nav import mekf
 
-    settings = {**sim.target.settings.get("mekf", {}), **opts.settings.get("mekf", {})}
-    s = mekf.check_settings(settings, sim.target)
+    s = mekf.check_settings(_settings(sim.target, "mekf", opts), sim.target)
     base = {"rate_model": s["rate_model"], "why": s["rate_model_why"]}
     if s["rate_model"] != "eq55":
         return {**base, "note": "the MEKF runs the random walk: the free-rate-derivative bound (no eq. 55)", **free}
@@ -352,8 +363,7 @@ def plot_fig7(truth: Any, estimates: dict[str, Any], path: str | Path, settle_s:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from visnav_lab.nav.rotations import attitude_error
-    from visnav_lab.tasks.navigate import _truth_index
+    from visnav_lab.tasks.navigate import state_errors
 
     rows = [("attitude error (deg)", "att"), ("rate error (deg/s)", "w"), ("position error (m)", "p"),
             ("velocity error (m/s)", "v")]
@@ -362,13 +372,11 @@ def plot_fig7(truth: Any, estimates: dict[str, Any], path: str | Path, settle_s:
     colors = ("tab:red", "tab:green", "tab:blue")
     for c, name in enumerate(names):
         est = estimates[name]
-        idx = _truth_index(truth, np.asarray(est.t_s, float))
+        idx, e_all = state_errors(est, truth)
         ok = idx >= 0
         t = est.t_s[ok]
-        k = idx[ok]
-        errs = {"att": np.degrees(attitude_error(est.q[ok], truth.q[k])),
-                "w": np.degrees(est.w_radps[ok] - truth.w_radps[k]),
-                "p": est.p_m[ok] - truth.p_m[k], "v": est.v_mps[ok] - truth.v_mps[k]}
+        errs = {"att": e_all["attitude_deg"], "w": np.degrees(e_all["rate_radps"]), "p": e_all["position_m"],
+                "v": e_all["velocity_mps"]}
         sigs = {"att": est.sig_att_deg[ok], "w": np.degrees(est.sig_w_radps[ok]), "p": est.sig_p_m[ok],
                 "v": est.sig_v_mps[ok]}
         settled = t >= t[0] + settle_s
@@ -408,7 +416,6 @@ def plot_fig7(truth: Any, estimates: dict[str, Any], path: str | Path, settle_s:
 
 def figure_run(scenario_path: str | Path, seed: int, opts: MonteCarloOptions, path: str | Path) -> dict[str, Any]:
     """Fig. 7 of one seed (the first run's) for the estimators; returns that run's settled statistics."""
-    from visnav_lab.nav.initial import paper_initial_state
     from visnav_lab.nav.simulate import simulate
     from visnav_lab.tasks.navigate import load_estimator
     from visnav_lab.tasks.simulate import load_scenario
@@ -417,9 +424,8 @@ def figure_run(scenario_path: str | Path, seed: int, opts: MonteCarloOptions, pa
     sim = simulate(scn, duration_s=opts.duration_s, seed=seed)
     ests = {}
     for name in opts.estimators:
-        settings = {**sim.target.settings.get(name, {}), **opts.settings.get(name, {})}
-        init = None if name == "glsdc" else paper_initial_state(sim.truth.state(0), seed)
-        ests[name] = load_estimator(name)(sim.target, sim.meas, init, settings)
+        ests[name] = load_estimator(name)(sim.target, sim.meas, _start(name, sim.truth, seed),
+                                          _settings(sim.target, name, opts))
     plot_fig7(sim.truth, ests, path, opts.settle_s,
               title=f"{Path(scenario_path).name}, seed {seed}: the paper's initial errors; settled after "
                     f"{opts.settle_s:g} s")

@@ -209,33 +209,45 @@ SIGMA_OF = {"attitude_deg": "sig_att_deg", "position_m": "sig_p_m", "velocity_mp
             "rate_radps": "sig_w_radps"}
 
 
-def errors_against_truth(target: Target, meas: Measurements, est: Estimates, truth: Trajectory) -> Errors:
-    """Per-epoch errors of ``est`` and the single-frame CRB at the true pose with the beacons seen."""
-    from visnav_lab.nav.bounds import crb, sigma_attitude_deg, sigma_position_m
+def state_errors(est: Estimates, truth: Trajectory) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """(k (K,): the truth's row at each estimate epoch, -1 where it has none; {quantity: (n, 3) estimate - truth
+    at the n epochs with a row}) for the QUANTITIES; the attitude error is the rotation vector of C_est C_true^T
+    in degrees, NaN where not solved."""
     from visnav_lab.nav.rotations import attitude_error
 
-    t = np.asarray(est.t_s, float)
-    k = _truth_index(truth, t)
+    k = _truth_index(truth, np.asarray(est.t_s, float))
     have = k >= 0
     kk = k[have]
-    q_true = np.asarray(truth.q)[kk]
-    p_true = np.asarray(truth.p_m)[kk]
     q_est = np.asarray(est.q, float)[have]
     solved = np.all(np.isfinite(q_est), axis=1)
     att = np.full((len(kk), 3), np.nan)
     if solved.any():
-        att[solved] = np.degrees(attitude_error(q_est[solved], q_true[solved]))
+        att[solved] = np.degrees(attitude_error(q_est[solved], np.asarray(truth.q)[kk][solved]))
+    return k, {
+        "attitude_deg": att,
+        "position_m": np.asarray(est.p_m, float)[have] - np.asarray(truth.p_m)[kk],
+        "velocity_mps": np.asarray(est.v_mps, float)[have] - np.asarray(truth.v_mps)[kk],
+        "rate_radps": np.asarray(est.w_radps, float)[have] - np.asarray(truth.w_radps)[kk],
+    }
+
+
+def errors_against_truth(target: Target, meas: Measurements, est: Estimates, truth: Trajectory) -> Errors:
+    """Per-epoch errors of ``est`` (:func:`state_errors`) and the single-frame CRB at the true pose with the
+    beacons seen."""
+    from visnav_lab.nav.bounds import crb, sigma_attitude_deg, sigma_position_m
+
+    t = np.asarray(est.t_s, float)
+    k, err = state_errors(est, truth)
+    have = k >= 0
+    kk = k[have]
     # the bound: at the true pose, with the beacons measured at that epoch (meas epochs = estimate epochs)
     km = np.clip(np.searchsorted(np.asarray(meas.t_s, float), t[have]), 0, len(meas.t_s) - 1)
     same = np.abs(np.asarray(meas.t_s, float)[km] - t[have]) <= TRUTH_MATCH_S
     visible = np.asarray(meas.visible)[km] & same[:, None]
-    P = crb(q_true, p_true, target.beacons_m, target.sensor, mask=visible)
+    P = crb(np.asarray(truth.q)[kk], np.asarray(truth.p_m)[kk], target.beacons_m, target.sensor, mask=visible)
     return Errors(
         t_s=t[have],
-        attitude_deg=att,
-        position_m=np.asarray(est.p_m, float)[have] - p_true,
-        velocity_mps=np.asarray(est.v_mps, float)[have] - np.asarray(truth.v_mps)[kk],
-        rate_radps=np.asarray(est.w_radps, float)[have] - np.asarray(truth.w_radps)[kk],
+        **err,
         sigma={q: np.asarray(getattr(est, SIGMA_OF[q]), float)[have] for q in QUANTITIES},
         crb_attitude_deg=sigma_attitude_deg(P),
         crb_position_m=sigma_position_m(P),

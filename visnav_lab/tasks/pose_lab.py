@@ -38,7 +38,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -49,7 +48,7 @@ import numpy as np
 
 from visnav_lab import __version__
 from visnav_lab.errors import VisnavError
-from visnav_lab.files import check_result_dir, replace_dir
+from visnav_lab.files import check_result_dir, replace_dir, temp_beside
 from visnav_lab.geometry import C0, lab_to_focal, pinhole_position
 from visnav_lab.nav.types import Measurements, Sensor, Target
 
@@ -515,7 +514,7 @@ def _write(out: Path, doc: dict[str, Any], rows: list[dict[str, Any]], grid: dic
 
     page = pose_page(doc, grid, "pose.csv", "pose.json")
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    tmp = temp_beside(out)
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     try:

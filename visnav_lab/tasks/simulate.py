@@ -22,9 +22,7 @@ from visnav_lab.case.target import psd_record
 from visnav_lab.errors import VisnavError
 from visnav_lab.files import ensure_free_space, nearest_existing, read_text
 from visnav_lab.nav.scenario import Scenario, parse_scenario
-from visnav_lab.nav.simulate import Simulation, simulate
-
-Progress = Callable[[int, int], None]
+from visnav_lab.nav.simulate import Progress, Simulation, simulate
 
 
 @dataclass(frozen=True)
