@@ -36,7 +36,7 @@ import numpy as np
 
 from visnav_lab.errors import VisnavError
 from visnav_lab.files import read_text
-from visnav_lab.nav.scenario import ATTITUDE_MODELS, MASTER_ATTITUDES, choice_hint
+from visnav_lab.nav.scenario import ATTITUDE_MODELS, MASTER_ATTITUDES, choice_hint, proper_rotation
 from visnav_lab.nav.types import OrbitElements, Sensor, Target
 
 SENSOR_KEYS = ("focal_length_m", "sigma_m", "rate_hz", "C_focal_to_master")
@@ -47,7 +47,6 @@ MASTER_KEYS = ("attitude",)
 ATTITUDE_KEYS = ("model", "lambda")
 PSD_KEYS = ("sensor_model", "sensor_model_digest")
 DIGEST_HEX = 16
-ORTHONORMAL_TOL = 1e-6
 
 
 class _Where:
@@ -122,12 +121,7 @@ def check_rotation(C: Any) -> np.ndarray:
         raise ValueError("must be 3 rows of 3 numbers") from None
     if m.shape != (3, 3) or not np.all(np.isfinite(m)):
         raise ValueError("must be 3 rows of 3 finite numbers")
-    err = float(np.max(np.abs(m @ m.T - np.eye(3))))
-    if err > ORTHONORMAL_TOL:
-        raise ValueError(f"is not orthonormal (max |C C^T - I| = {err:.3g} > {ORTHONORMAL_TOL:g})")
-    if np.linalg.det(m) < 0:
-        raise ValueError("is a reflection (det = -1), not a rotation")
-    return m
+    return proper_rotation(m)
 
 
 def _sensor(where: _Where, doc: dict) -> Sensor:

@@ -59,17 +59,21 @@ class Geometry:
     cone_deg: float = 25.0
 
 
+def _paper_sensor(noise_scale: float) -> tuple[Sensor, str]:
+    """(the paper's sensor, f = 0.01 m, noise 0.01/3000 m times ``noise_scale``; the name's noise tag)."""
+    s = Sensor(0.01, 0.01 / 3000 * noise_scale, 4.0, C_FOCAL_TO_MASTER)
+    return s, ("" if noise_scale == 1 else f", noise x{noise_scale:g}")
+
+
 def paper_geometry(noise_scale: float = 1.0) -> Geometry:
     """The paper's layout (1 m on the axes and [1,1,1]) at 30-100 m, noise 0.01/3000 m on f = 0.01 m (x scale)."""
-    s = Sensor(0.01, 0.01 / 3000 * noise_scale, 4.0, C_FOCAL_TO_MASTER)
-    tag = "" if noise_scale == 1 else f", noise x{noise_scale:g}"
+    s, tag = _paper_sensor(noise_scale)
     return Geometry(f"paper: 4 beacons 1 m apart, 30-100 m{tag}", PAPER_BEACONS, s, (30.0, 100.0))
 
 
 def close_geometry(noise_scale: float = 1.0) -> Geometry:
     """Well conditioned: 6 non-coplanar beacons within 0.5 m of the origin, seen from 3-5 m."""
-    s = Sensor(0.01, 0.01 / 3000 * noise_scale, 4.0, C_FOCAL_TO_MASTER)
-    tag = "" if noise_scale == 1 else f", noise x{noise_scale:g}"
+    s, tag = _paper_sensor(noise_scale)
     return Geometry(f"close: 6 beacons, 3-5 m{tag}", CLOSE_BEACONS, s, (3.0, 5.0))
 
 

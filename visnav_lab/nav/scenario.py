@@ -186,17 +186,30 @@ def _inertia(key: str, v: Any) -> Array:
     return m
 
 
+ORTHONORMAL_TOL = 1e-6
+"""Largest |C C^T - I| entry of a rotation matrix read from a file (scenario, target.toml)."""
+
+
+def proper_rotation(m: Array) -> Array:
+    """``m`` (3x3 finite) if it is a proper rotation (orthonormal to ORTHONORMAL_TOL, det +1), else ValueError
+    saying what is wrong (the caller names the key)."""
+    err = float(np.max(np.abs(m @ m.T - np.eye(3))))
+    if err > ORTHONORMAL_TOL:
+        raise ValueError(f"is not orthonormal (max |C C^T - I| = {err:.3g} > {ORTHONORMAL_TOL:g})")
+    if np.linalg.det(m) < 0:
+        raise ValueError("is a reflection (det = -1), not a rotation")
+    return m
+
+
 def check_rotation(key: str, v: Any) -> Array:
     """A proper rotation matrix from 3 rows, or ValueError naming ``key``."""
     if not (isinstance(v, list) and len(v) == 3 and all(isinstance(r, list) for r in v)):
         raise _fail(key, "must be 3 rows of 3 numbers")
     m = np.array([_vec(f"{key}[{i}]", r) for i, r in enumerate(v)])
-    err = float(np.max(np.abs(m @ m.T - np.eye(3))))
-    if err > 1e-6:
-        raise _fail(key, f"is not orthonormal (max |C C^T - I| = {err:.3g} > 1e-06)")
-    if np.linalg.det(m) < 0:
-        raise _fail(key, "is a reflection (det = -1), not a rotation")
-    return m
+    try:
+        return proper_rotation(m)
+    except ValueError as exc:
+        raise _fail(key, str(exc)) from None
 
 
 def boresight_dcm(direction_m: Any) -> Array:
