@@ -9,11 +9,13 @@ from visnav_lab.nav.frames import (
     lvlh_to_master,
     lvlh_to_master_covariance,
     lvlh_to_master_jacobian,
+    master_at,
     master_attitude,
     master_to_lvlh,
+    start_in_lvlh,
 )
-from visnav_lab.nav.rotations import dcm_to_quat
-from visnav_lab.nav.types import Measurements
+from visnav_lab.nav.rotations import dcm_to_quat, quat_to_dcm
+from visnav_lab.nav.types import Measurements, State
 
 
 def _rotating(t: np.ndarray, w: np.ndarray, c0: np.ndarray) -> np.ndarray:
@@ -96,3 +98,27 @@ def test_covariance_turn_is_the_covariance_of_the_mapped_samples():
     np.testing.assert_array_equal(ident, P)
     with pytest.raises(ValueError, match="n >= 15"):
         lvlh_to_master_covariance(q[0], w[0], P[:12, :12], at=9)
+
+
+def test_start_between_epochs_is_turned_with_the_master_attitude_then():
+    """master_at between two epochs: the earlier one's attitude carried over the offset at its rate, against
+    scipy's rotating frame; start_in_lvlh undoes lvlh_to_master at that attitude, and is the identity for m = L."""
+    rng = np.random.default_rng(8)
+    w = np.array([0.001, 0.002, -0.0015])
+    c0 = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+    t = np.arange(0.0, 3.0, 0.25)
+    c = _rotating(t, w, c0)
+    meas = Measurements(t_s=t, xy_m=np.zeros((len(t), 4, 2)), q_master=dcm_to_quat(c),
+                        w_master=np.broadcast_to(w, (len(t), 3)).copy())
+    q, wk = master_at(meas, 1.1)  # nearest epoch 1.0 s, carried 0.1 s
+    np.testing.assert_allclose(quat_to_dcm(q), _rotating(np.array([1.1]), w, c0)[0], atol=1e-12)
+    np.testing.assert_array_equal(wk, w)
+    p_l, v_l = np.array([94.0, 30.0, 30.0]), np.array([0.01, -0.2, 0.03])
+    p_m, v_m = lvlh_to_master(q, wk, p_l, v_l)
+    got = start_in_lvlh(meas, State(t_s=1.1, q=np.array([0.0, 0, 0, 1]), p_m=p_m, v_mps=v_m, w_radps=np.zeros(3)))
+    np.testing.assert_allclose(got[0], p_l, atol=1e-12)
+    np.testing.assert_allclose(got[1], v_l, atol=1e-14)
+    plain = Measurements(t_s=t, xy_m=np.zeros((len(t), 4, 2)))
+    same = start_in_lvlh(plain, State(t_s=1.1, q=np.array([0.0, 0, 0, 1]), p_m=p_m, v_mps=v_m, w_radps=np.zeros(3)))
+    np.testing.assert_array_equal(same[0], p_m)
+    np.testing.assert_array_equal(same[1], v_m)

@@ -18,8 +18,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
+from visnav_lab.nav.attitude import propagate_quaternion
 from visnav_lab.nav.rotations import quat_to_dcm, skew
-from visnav_lab.nav.types import Array, Measurements
+from visnav_lab.nav.types import Array, Measurements, State
 
 
 def master_attitude(meas: Measurements) -> tuple[Array, Array]:
@@ -39,6 +40,25 @@ def master_attitude(meas: Measurements) -> tuple[Array, Array]:
 def is_lvlh(meas: Measurements) -> bool:
     """True when the master frame is its LVLH frame at every epoch (nothing to rotate)."""
     return meas.q_master is None
+
+
+def master_at(meas: Measurements, t_s: float) -> tuple[Array, Array]:
+    """The master's attitude (q of C_L^m, w) at ``t_s``: the nearest epoch's, propagated over the offset with its
+    rate (exact for a constant rate; identity and zero when the master frame is LVLH)."""
+    q, w = master_attitude(meas)
+    if is_lvlh(meas):
+        return q[0] if len(q) else np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3)
+    t = np.asarray(meas.t_s, float)
+    k = int(np.argmin(np.abs(t - t_s)))
+    return propagate_quaternion(q[k], w[k], float(t_s - t[k])), w[k]
+
+
+def start_in_lvlh(meas: Measurements, init: State) -> tuple[Array, Array]:
+    """(p^L, v^L) of an estimator's start ``init`` (p, v in master components at ``init.t_s``), turned with the
+    master's attitude then (:func:`master_at`); as given when the master frame is LVLH."""
+    if is_lvlh(meas):
+        return np.asarray(init.p_m, float), np.asarray(init.v_mps, float)
+    return master_to_lvlh(*master_at(meas, float(init.t_s)), init.p_m, init.v_mps)
 
 
 def lvlh_to_master(q: ArrayLike, w: ArrayLike, p_l: ArrayLike, v_l: ArrayLike) -> tuple[Array, Array]:

@@ -92,7 +92,7 @@ from scipy.stats import chi2 as chi2_dist
 from visnav_lab.nav import frames
 from visnav_lab.nav.attitude import target_rate_model
 from visnav_lab.nav.measurement import project
-from visnav_lab.nav.observer import POSITIVE, Range, _check_init, _grid, _Translation, master_at, merge_settings
+from visnav_lab.nav.observer import POSITIVE, Range, _check_init, _grid, _Translation, merge_settings
 from visnav_lab.nav.rotations import quat_normalize, quat_to_dcm
 from visnav_lab.nav.types import Estimates, Measurements, State, Target
 
@@ -448,11 +448,10 @@ def run(target: Target, meas: Measurements, init: State | None = None,
     lvlh = frames.is_lvlh(meas)
     if lvlh:
         C_mst = w_mst = None
-        p_init, v_init = np.asarray(init.p_m, float), np.asarray(init.v_mps, float)
     else:
         q_mst, w_mst = frames.master_attitude(meas)
         C_mst = quat_to_dcm(q_mst)  # (K,3,3) C_L^m
-        p_init, v_init = frames.master_to_lvlh(*master_at(meas, float(init.t_s)), init.p_m, init.v_mps)
+    p_init, v_init = frames.start_in_lvlh(meas, init)
 
     x = np.zeros(16)  # [q (4), w, alpha, p^L, v^L]
     x[0:4] = quat_normalize(np.asarray(init.q, float))

@@ -77,7 +77,7 @@ from numpy.typing import NDArray
 from scipy.stats import chi2 as chi2_dist
 
 from visnav_lab.nav import frames
-from visnav_lab.nav.attitude import propagate_quaternion, target_rate_model
+from visnav_lab.nav.attitude import target_rate_model
 from visnav_lab.nav.measurement import image_points
 from visnav_lab.nav.orbit import accel_jacobian, translational_matrix  # noqa: F401  (eq. 14 linearised)
 from visnav_lab.nav.rotations import quat_mul, quat_normalize, quat_to_dcm, rotvec_to_quat
@@ -543,17 +543,6 @@ def _check_init(init: State | None, name: str) -> State:
     return init
 
 
-def master_at(meas: Measurements, t_s: float) -> tuple[Array, Array]:
-    """The master's attitude (q of C_L^m, w) at ``t_s``: the nearest epoch's, propagated over the offset with its
-    rate (exact for a constant rate; identity and zero when the master frame is LVLH)."""
-    q, w = frames.master_attitude(meas)
-    if frames.is_lvlh(meas):
-        return q[0] if len(q) else np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3)
-    t = np.asarray(meas.t_s, float)
-    k = int(np.argmin(np.abs(t - t_s)))
-    return propagate_quaternion(q[k], w[k], float(t_s - t[k])), w[k]
-
-
 def _grid(t0: float, t1: float, nominal: float) -> tuple[int, float]:
     """Steps of at most one nominal interval over [t0, t1]."""
     n = max(1, int(math.ceil((t1 - t0) / nominal - 1e-9)))
@@ -610,10 +599,7 @@ def estimate(target: Target, meas: Measurements, init: State | None = None,
     lvlh = frames.is_lvlh(meas)
     q_mst, w_mst = frames.master_attitude(meas)
     C_mst = quat_to_dcm(q_mst)  # (K, 3, 3) C_L^m
-    if lvlh:
-        y = np.concatenate([init.p_m, init.v_mps]).astype(float)
-    else:
-        y = np.concatenate(frames.master_to_lvlh(*master_at(meas, float(init.t_s)), init.p_m, init.v_mps))
+    y = np.concatenate(frames.start_in_lvlh(meas, init))
     # a per-axis position bandwidth is per master axis: turned into LVLH at each measurement when m turns
     rotate_gains = not lvlh and not (np.ptp(g.K_r) == 0 and np.ptp(g.K_rv) == 0)
     gain_held: tuple[Array, Array] | None = None
