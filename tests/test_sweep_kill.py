@@ -1,6 +1,9 @@
 """A real sweep process killed with SIGKILL at random moments, resumed each time.
 
-VISNAV_KILL_STRESS=N runs N kills instead of the normal suite's 10.
+VISNAV_KILL_STRESS=N runs N kills instead of the normal suite's 6 (N > 10: on a finer grid, so every
+kill lands mid-sweep; e.g. VISNAV_KILL_STRESS=30 for a stress run).  Six: the seeded kill delays
+include three >= 1.25 s, each past a loaded machine's start-up (~0.8 s), so at least three kills
+land mid-sweep and make progress.
 """
 
 import os
@@ -18,7 +21,7 @@ from visnav_lab.rig import parse_rig
 from visnav_lab.session import read_session
 from visnav_lab.sweep.plan import build_plan
 
-KILLS = int(os.environ.get("VISNAV_KILL_STRESS", "10"))
+KILLS = int(os.environ.get("VISNAV_KILL_STRESS", "6"))
 STEP = 4.0 if KILLS <= 10 else 2.0  # stress mode: a longer sweep, so every kill lands mid-sweep
 RIG = f"""
 [geometry]
@@ -32,12 +35,15 @@ samples_per_point = 3
 settle_s = 0.05
 reference_every = 25
 """
+SIGINT_RIG = RIG.replace(f"[-42.0, 42.0, {STEP}]", "[-40.0, 40.0, 8.0]")
+"""The SIGINT test's sweep: 126 points (11 x 11 and references), enough to be interrupted after 5
+and resumed; the kill test needs the long one."""
 PROGRESS = re.compile(r"sweep: (\d+)/(\d+)")
 
 
-def sweep_cmd(rig_path, out, resume):
+def sweep_cmd(rig_path, out, resume, time_scale=40):
     cmd = [sys.executable, "-m", "visnav_lab", "sweep", str(rig_path), "--out", str(out), "--emulate",
-           "--time-scale", "40"]
+           "--time-scale", str(time_scale)]
     return cmd + (["--resume"] if resume else [])
 
 
@@ -80,7 +86,8 @@ def test_sigkill_at_random_moments_loses_nothing_reported(tmp_path):
             break
     assert kills >= min(KILLS, 10) or last == len(plan)
     assert seen_growth >= 3  # the kills did land mid-sweep, and resuming made progress
-    done = subprocess.run(sweep_cmd(rig_path, out, True), capture_output=True, text=True, timeout=120)
+    # the rest at 400x: only the kills need a pace at which they land mid-sweep
+    done = subprocess.run(sweep_cmd(rig_path, out, True, 400), capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-800:]
     final = read_session(out)
     assert final.attrs["status"] == "complete"
@@ -94,7 +101,7 @@ def test_sigkill_at_random_moments_loses_nothing_reported(tmp_path):
 
 def test_sigint_aborts_cleanly_and_prints_the_resume_command(tmp_path):
     rig_path = tmp_path / "rig.toml"
-    rig_path.write_text(RIG)
+    rig_path.write_text(SIGINT_RIG)
     out = tmp_path / "s.h5"
     proc = subprocess.Popen(sweep_cmd(rig_path, out, False), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
