@@ -156,10 +156,14 @@ Z_YAWS = (0.0, 120.0)
 Z_SEEDS = 10
 
 
-def _sensor_session(seed: int) -> tuple[RigSpace, np.ndarray, dict]:
-    """A rig drawn from its survey prior, swept at two yaws with two beacons, read by the virtual lab's
-    sensor (SensorModel) along directions from geometry.beacon_direction and the mounting rotation: not
-    the estimator's own forward model (RigSpace)."""
+SENSORS = {"lateral": SensorModel(), "analytic": SensorModel.analytic()}
+
+
+def _sensor_session(seed: int, sensor: SensorModel) -> tuple[RigSpace, np.ndarray, dict]:
+    """A rig drawn from its survey prior (gimbal offsets, mounting, focal length, beacons, lever arm), swept at
+    two yaws with two beacons, read by the virtual lab's sensor ``sensor`` along directions from
+    geometry.beacon_direction, the mounting rotation and the lever arm: not the estimator's own forward
+    model (RigSpace)."""
     from dataclasses import replace
 
     from visnav_lab.geometry import R1, R2, R3, beacon_direction
@@ -168,37 +172,45 @@ def _sensor_session(seed: int) -> tuple[RigSpace, np.ndarray, dict]:
     space = RigSpace.for_rig(Z_SURVEY, beacons)
     off = rng.standard_normal(7) * space.prior_sigma[:7]
     true_b = [np.asarray(Z_SURVEY.beacons_m[b]) + 0.005 * rng.standard_normal(3) for b in beacons]
+    k = space.lever_slot
+    lever = space.nominal[k:k + 3] + space.prior_sigma[k:k + 3] * rng.standard_normal(3)
     mount = R1(np.radians(off[3])) @ R2(np.radians(off[4])) @ R3(np.radians(off[5]))
-    # SensorModel.analytic(): the session-2 virtual-lab sensor this claim was made on.  With the lateral
-    # sensor (the lab's default since issue 12 item 8) these seeds give observable z mean -0.01, spread
-    # 0.39 (at dced7c0; 0.02 / 1.07 on this one): sigmas ~2.5x too large, the PSD's fine structure on a
-    # 5-deg grid inflating the residual; reported as open for self-calibration, not loosened here
-    sensor = replace(SensorModel.analytic(), focal_length_m=0.01 + off[6])
+    sensor = replace(sensor, focal_length_m=0.01 + off[6])
     r, p = grid_points((-48, 48, 5.0), (-48, 48, 5.0))
+    s0 = np.asarray(Z_SURVEY.sensor_m, float)
     cols: dict[str, list] = {}
     for yaw in Z_YAWS:
         for b, tb in zip(beacons, true_b):
-            d = beacon_direction(tb, Z_SURVEY.sensor_m, np.radians(r + off[0]), np.radians(p + off[1]),
-                                 np.radians(yaw + off[2])) @ mount.T
+            # C (b - s) in the gimbal's frame, turned by the mounting; the pinhole sits the lever arm off
+            cb = beacon_direction(tb, s0, np.radians(r + off[0]), np.radians(p + off[1]),
+                                  np.radians(yaw + off[2])) * np.linalg.norm(tb - s0)
+            d = cb @ mount.T - lever
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
             vx, vy, s = sensor.sample(d, rng, 10)
-            for k, v in (("roll_deg", r), ("pitch_deg", p), ("yaw_deg", np.full_like(r, yaw)),
-                         ("beacon", np.full_like(r, b)), ("vx", vx.mean(-1)), ("vy", vy.mean(-1)), ("sum", s.mean(-1)),
-                         ("vx_std", vx.std(-1, ddof=1)), ("vy_std", vy.std(-1, ddof=1)),
-                         ("n_samples", np.full_like(r, 10.0))):
-                cols.setdefault(k, []).append(v)
+            for key, v in (("roll_deg", r), ("pitch_deg", p), ("yaw_deg", np.full_like(r, yaw)),
+                           ("beacon", np.full_like(r, b)), ("vx", vx.mean(-1)), ("vy", vy.mean(-1)),
+                           ("sum", s.mean(-1)), ("vx_std", vx.std(-1, ddof=1)), ("vy_std", vy.std(-1, ddof=1)),
+                           ("n_samples", np.full_like(r, 10.0))):
+                cols.setdefault(key, []).append(v)
     truth = space.nominal.copy()
     truth[:7] += off
-    for k, tb in enumerate(true_b):
-        rg = float(np.linalg.norm(tb))
-        truth[7 + 3 * k: 10 + 3 * k] = [rg, np.degrees(np.arctan2(tb[1], tb[0])), np.degrees(np.arcsin(tb[2] / rg))]
-    return space, truth, {k: np.concatenate(v) for k, v in cols.items()}
+    for i, tb in enumerate(true_b):
+        rg = float(np.linalg.norm(tb - s0))
+        dl = tb - s0
+        truth[7 + 3 * i: 10 + 3 * i] = [rg, np.degrees(np.arctan2(dl[1], dl[0])), np.degrees(np.arcsin(dl[2] / rg))]
+    truth[k:k + 3] = lever
+    return space, truth, {key: np.concatenate(v) for key, v in cols.items()}
 
 
-def test_estimates_are_honest_over_seeds_with_the_virtual_lab_sensor():
-    z_seen, z_unseen = [], []
+@pytest.mark.parametrize("kind", ["lateral", "analytic"])
+def test_estimates_are_honest_over_seeds_with_the_virtual_lab_sensor(kind):
+    """z-scores over seeds on the lab's default sensor (lateral: a truncation residual 2-3x the white noise
+    at the auto order) and on the session-2 one (analytic: at the noise floor)."""
+    z_seen, z_unseen, infl = [], [], []
     for seed in range(Z_SEEDS):
-        space, truth, pts = _sensor_session(seed)
-        est = estimate_rig(pts, Z_SURVEY, SelfCalOptions())  # the auto order: at the noise floor
+        space, truth, pts = _sensor_session(seed, SENSORS[kind])
+        # the auto order: at the noise floor; no held-out check (it does not touch the estimate)
+        est = estimate_rig(pts, Z_SURVEY, SelfCalOptions(holdout=0.0))
         seen = est.observable
         assert {"pitch_offset_deg", "beacon0_azimuth_deg", "beacon1_azimuth_deg"} <= {
             n for n, o in zip(space.names, seen) if o}
@@ -209,11 +221,13 @@ def test_estimates_are_honest_over_seeds_with_the_virtual_lab_sensor():
         z = (est.value - truth) / est.sigma
         z_seen.append(z[seen])
         z_unseen.append(z[~seen])
+        infl.append(max(est.variance_inflation))
     zs = np.concatenate(z_seen)
     # one z per seed and parameter; the observable ones of one seed are strongly correlated, so judge the
     # spread over seeds with a margin for 10 of them
-    print(f"observable z over {Z_SEEDS} seeds: mean {zs.mean():.2f} spread {zs.std():.2f} max |z| {np.abs(zs).max():.2f}")
-    assert abs(zs.mean()) < 0.5 and 0.5 < zs.std() < 1.5, (zs.mean(), zs.std())
+    print(f"{kind}: observable z over {Z_SEEDS} seeds: mean {zs.mean():.2f} spread {zs.std():.2f} "
+          f"max |z| {np.abs(zs).max():.2f}; variance_inflation {min(infl):.2f}-{max(infl):.2f}")
+    assert abs(zs.mean()) < 0.5 and 0.6 < zs.std() < 1.4, (zs.mean(), zs.std())
     assert np.abs(zs).max() < 4.0
     zu = np.concatenate(z_unseen)  # survey minus truth over the survey sigma: the prior's own spread
     assert abs(zu.mean()) < 0.5 and 0.6 < zu.std() < 1.4 and np.abs(zu).max() < 4.5, (zu.mean(), zu.std())

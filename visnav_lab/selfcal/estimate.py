@@ -54,6 +54,7 @@ from visnav_lab.errors import VisnavError
 from visnav_lab.selfcal.observability import OBSERVABLE_RATIO, information_report, projected_jacobian
 from visnav_lab.selfcal.params import Priors, RigSpace
 from visnav_lab.selfcal.projection import Projector
+from visnav_lab.selfcal.residual_field import ResidualField, fit_residual_field, sandwich_middle
 
 HOLDOUT_FRACTION = 0.25
 HOLD_INFORMATION = 1.0  # a direction the data inform less than the survey does is held at the survey
@@ -83,7 +84,8 @@ class RigEstimate:
     holdout: dict[str, float]
     weak_directions: list[dict] = field(default_factory=list)
     singular_values: list[float] = field(default_factory=list)
-    variance_inflation: list[float] = field(default_factory=list)  # (s / s_white)^2, already in covariance
+    variance_inflation: list[float] = field(default_factory=list)  # sandwich / white-at-the-nugget variance
+    residual_field: dict = field(default_factory=dict)  # the fitted residual covariance (residual_field)
 
     @property
     def sigma(self) -> NDArray[np.float64]:
@@ -118,11 +120,14 @@ class RigEstimate:
             "singular_values": self.singular_values,
             "weak_directions": self.weak_directions,
             "variance_inflation": {n: v for n, v in zip(self.space.names, self.variance_inflation)},
+            "residual_field": self.residual_field,
             "rule": "observable: the data shrink the survey sigma to <= 0.1 of it after projecting out what the "
             "calibration function absorbs; unobservable parameters keep exactly their surveyed value and sigma, and the "
             "observable ones' covariance carries the survey spread of those (consider covariance) and the residual's "
-            "structure (sigmas in units of the residual's rms: the white-noise ones times variance_inflation, the "
-            "reduced chi-square of the residual against its white part)",
+            "structure: the residual is modelled as white noise (residual_field.white_rms_m) plus a field in the "
+            "voltage plane shared by every beacon and yaw (field_rms_m, a positive-definite kernel sum fitted to its "
+            "covariance binned by voltage separation), and the covariance is the sandwich G (J^T K J / s^2 + I) G; "
+            "variance_inflation is its variance over that of white noise at the white part alone (>= 1)",
         }
 
 
@@ -202,7 +207,9 @@ def _auto_order(points: dict[str, NDArray], space: RigSpace, beacon: NDArray) ->
     data = CalibrationData(sub["vx"], sub["vy"], sub["sum"], gx, gy, front, point_variance(sub))
     n = int(front.sum())
     hi = max(1, max(k for k in range(AUTO_MAX_ORDER + 1) if n_coeffs(k) <= max(n // 2, 1)))
-    return fit_calibration(data, float(space.nominal[6]), FitOptions(orders=(1, hi))).chosen_order
+    # weights="none": the core's default became "light" (6e2bd6e), and with "light" or "samples" its auto order
+    # came out 1 on 6 of 10 of tests/test_selfcal.py's sessions (400 points on a 5-deg grid; 14-17 with "none")
+    return fit_calibration(data, float(space.nominal[6]), FitOptions(orders=(1, hi), weights="none")).chosen_order
 
 
 def _solve(problem: _Problem, space: RigSpace, order: int, basis: NDArray | None = None,
@@ -243,7 +250,7 @@ def _solve(problem: _Problem, space: RigSpace, order: int, basis: NDArray | None
 
 
 def _estimate(problem: _Problem, space: RigSpace, order: int) -> tuple[NDArray, float, NDArray, Projector,
-                                                                      dict, NDArray]:
+                                                                      dict, NDArray, NDArray]:
     """A joint solve, then the solve again in the well-determined directions only.
 
     The weak directions (eigenvectors of F = J^T J with less information than the survey's, HOLD_INFORMATION,
@@ -252,7 +259,8 @@ def _estimate(problem: _Problem, space: RigSpace, order: int) -> tuple[NDArray, 
     observable z-scores of tests/test_selfcal.py's two-beacon design came out mean -0.57, spread 1.33 over 10
     seeds; held: 0.12, 1.03).  They are *consider* directions: in prior-sigma units the covariance is
     V_s (L_s + I)^-1 V_s^T + V_w V_w^T, the survey's full spread along each weak direction.  Returns theta,
-    s, J, projector, the information report of the joint solve and that covariance."""
+    s, J, projector, the information report of the joint solve, the gain G = V_s (L_s + I)^-1 V_s^T (the
+    white-noise covariance of the solved directions) and the consider part V_w V_w^T."""
     theta, scale, j, proj = _solve(problem, space, order)
     info = information_report(j, space)
     limit = HOLD_INFORMATION
@@ -263,22 +271,23 @@ def _estimate(problem: _Problem, space: RigSpace, order: int) -> tuple[NDArray, 
         theta, scale, j, proj = _solve(problem, space, order, basis=vec[:, strong], start=z, scale=scale)
         lam, vec = np.linalg.eigh(j.T @ j)
         strong = lam >= limit
-    weight = np.where(strong, 1.0 / (np.clip(lam, 0.0, None) + 1.0), 1.0)
-    post = (vec * weight) @ vec.T
-    return theta, scale, j, proj, info, post
+    gain = (vec[:, strong] / (lam[strong] + 1.0)) @ vec[:, strong].T
+    consider = vec[:, ~strong] @ vec[:, ~strong].T
+    return theta, scale, j, proj, info, gain, consider
 
 
-def _white_scale(residual: NDArray, vx: NDArray, vy: NDArray) -> float:
-    """The white part of a residual (rms, same units): half the mean square difference of each point's
-    residual and that of its nearest neighbour in the voltage plane, where a smooth (truncation)
-    residual cancels and independent noise adds.  Points of other beacons and yaws at nearly the same
-    voltage see the same calibration function, so they are the closest neighbours of a rich design."""
-    from scipy.spatial import cKDTree
-
-    pts = np.column_stack([vx, vy])
-    _, nn = cKDTree(pts).query(pts, k=2)
-    r = np.asarray(residual, float).reshape(len(vx), -1)
-    return float(np.sqrt(np.mean((r - r[nn[:, 1]]) ** 2) / 2))
+def _field_summary(field: ResidualField, scale: float) -> dict[str, Any]:
+    """The fitted residual field for rig_estimate.json (weighted units, metres at the mean weight)."""
+    return {
+        "white_rms_m": [float(x) for x in np.sqrt(field.nugget)],
+        "field_rms_m": [float(x) for x in np.sqrt(field.field_variance)],
+        "residual_rms_m": [float(x) for x in np.sqrt(field.total)],
+        "length_scales": [float(x) for x in field.scales],
+        "kernel_weights": [[float(x) for x in row] for row in field.coef / max(scale**2, 1e-300)],
+        "reach": field.reach,
+        "units": "length scales and reach in normalised voltage units (the detector spans [-1, 1]); "
+        "kernel_weights: a_m, b_m per length scale, per component (x, y), in units of residual_scale_m^2",
+    }
 
 
 def _holdout_rms(train: _Problem, test: _Problem, space: RigSpace, theta: NDArray, order: int) -> float:
@@ -303,32 +312,40 @@ def estimate_rig(session_points: dict[str, NDArray], rig, options: SelfCalOption
     say(f"self-calibration: {n} points, {len(space.beacons)} beacon(s), "
         f"{len(np.unique(problem.yaw))} yaw angle(s), calibration order {order}")
 
-    rng = np.random.default_rng(options.seed)
-    held = np.zeros(n, bool)
-    held[rng.permutation(n)[: int(round(options.holdout * n))]] = True
-    train, test = problem.take(~held), problem.take(held)
-    theta_train, *_ = _estimate(train, space, order)
-    holdout = {
-        "rms_surveyed_rig_m": _holdout_rms(train, test, space, space.nominal, order),
-        "rms_estimated_rig_m": _holdout_rms(train, test, space, theta_train, order),
-        "n_train": int((~held).sum()),
-        "n_holdout": int(held.sum()),
-    }
-    say(f"self-calibration: scored the surveyed and the estimated rig on {holdout['n_holdout']} held-out points "
-        "(self-cal held-out RMS: rig_estimate.json)")
+    holdout: dict[str, float] = {"n_train": n, "n_holdout": 0}
+    if options.holdout > 0:
+        rng = np.random.default_rng(options.seed)
+        held = np.zeros(n, bool)
+        held[rng.permutation(n)[: int(round(options.holdout * n))]] = True
+        train, test = problem.take(~held), problem.take(held)
+        theta_train, *_ = _estimate(train, space, order)
+        holdout = {
+            "rms_surveyed_rig_m": _holdout_rms(train, test, space, space.nominal, order),
+            "rms_estimated_rig_m": _holdout_rms(train, test, space, theta_train, order),
+            "n_train": int((~held).sum()),
+            "n_holdout": int(held.sum()),
+        }
+        say(f"self-calibration: scored the surveyed and the estimated rig on {holdout['n_holdout']} held-out "
+            "points (self-cal held-out RMS: rig_estimate.json)")
 
-    theta, scale, j, proj, info, post = _estimate(problem, space, order)
-    ratio = np.sqrt(np.clip(np.diag(post), 0.0, None))  # posterior / survey sigma, the weak directions held
-    seen = np.asarray(info["observable"], bool) & (ratio <= OBSERVABLE_RATIO)
+    theta, scale, j, proj, info, gain, consider = _estimate(problem, space, order)
     if not math.isfinite(scale):
         raise VisnavError("self-calibration failed: non-finite residual (check the session's angles and rig)")
-    # j is in units of s, the residual's own rms: the white-noise covariance times (s / s_white)^2
-    white = _white_scale(proj.residual(problem.g_of(space)(theta)), problem.vx, problem.vy)
-    inflation = np.where(seen, max((scale / white) ** 2, 1.0) if white > 0 else 1.0, 1.0)
+    # the residual as white noise plus a field in the voltage plane shared by every beacon and yaw
+    # (residual_field); the solved directions' covariance is the sandwich G (J^T K J / s^2 + I) G
+    u, v = proj.norm.apply(problem.vx, problem.vy)
+    field = fit_residual_field(proj.residual(problem.g_of(space)(theta)), u, v, proj.sqrt_w, order)
+    middle = sandwich_middle(field, j, u, v, proj.sqrt_w) / scale**2
+    post = gain @ (middle + np.eye(len(middle))) @ gain + consider
+    white = min(field.nugget) / scale**2 * gain + consider  # white noise at the nugget alone
+    ratio = np.sqrt(np.clip(np.diag(post), 0.0, None))  # posterior / survey sigma, the weak directions held
+    seen = np.asarray(info["observable"], bool) & (ratio <= OBSERVABLE_RATIO)
+    dw = np.diag(white)
+    inflation = np.where(seen & (dw > 0), np.diag(post) / np.where(dw > 0, dw, 1.0), 1.0)
     post = np.where(np.outer(seen, seen), post, 0.0)
     post[~seen, ~seen] = 1.0  # what the data cannot see is reported exactly at the survey, with its sigma
     cov = post * np.outer(space.prior_sigma, space.prior_sigma)
     theta = np.where(seen, theta, space.nominal)
     return RigEstimate(space, theta, cov, seen, ratio, scale, order, n, holdout,
                        info["weak_directions"], [float(x) for x in info["singular_values"]],
-                       [float(x) for x in inflation])
+                       [float(max(x, 1.0)) for x in inflation], _field_summary(field, scale))
