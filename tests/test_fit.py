@@ -199,8 +199,9 @@ def test_the_forced_order_verdict_agrees_with_the_true_between_node_ratio(case, 
     """Issue 12 item 3: at every order, the verdict agrees with the true between-node ratio to the best
     order wherever that ratio is clearly on one side of 2x.  The old verdict (the excess sqrt(CV^2 -
     noise^2) over the best's) read low near 2x: the folds' fits (80 % of the points, predicting nodes they
-    did not see) inflate the variance-limited best order's error most; paper_2deg.h5's order 20, 2.33x
-    true, read 1.98x "usable", and the 1-deg grid's order 26, 2.36x true, 1.86x."""
+    did not see) inflate the variance-limited best order's error most.  On these fits it called
+    paper_2deg.h5's orders 23 and 24 (2.56x, 2.62x true) usable at 1.88x and 1.76x, and the 1-deg grid's
+    order 27 (2.60x) at 1.82x; unweighted, paper_2deg.h5's order 20 (2.33x) at 1.98x."""
     res, truth = request.getfixturevalue(case)
     assert verdict_disagreements(res, truth) == []
     if case == "golden_session_fit":
