@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
+from pathlib import Path
 
 # One BLAS thread per process: the suite's matrices are small and its emulators, subprocesses and Qt
 # share two cores; OpenBLAS's threads then only contend (the self-calibration tests run ~10x faster).
@@ -40,11 +42,10 @@ def rng():
     return np.random.default_rng(12345)
 
 
-@pytest.fixture
-def small_disk(tmp_path):
-    """A 120 KiB tmpfs at tmp_path/full (a full disk in miniature); skipped where mounting needs root."""
-    d = tmp_path / "full"
-    d.mkdir()
+@contextlib.contextmanager
+def mounted_small_disk(d: Path):
+    """Mount a 120 KiB tmpfs at the (empty) folder ``d`` for the block; skip where mounting needs root."""
+    d.mkdir(exist_ok=True)
     r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=120k", "tmpfs", str(d)], capture_output=True, text=True)
     if r.returncode != 0:
         pytest.skip(f"cannot mount a 120 KiB tmpfs here ({(r.stderr or r.stdout).strip()}): needs root")
@@ -52,3 +53,10 @@ def small_disk(tmp_path):
         yield d
     finally:
         subprocess.run(["umount", "-l", str(d)], capture_output=True)
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 120 KiB tmpfs at tmp_path/full (a full disk in miniature); skipped where mounting needs root."""
+    with mounted_small_disk(tmp_path / "full") as d:
+        yield d

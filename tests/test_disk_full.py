@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import mounted_small_disk
 from visnav_lab.errors import VisnavError
 from visnav_lab.files import atomic_write, ensure_free_space
 from visnav_lab.rig import parse_rig
@@ -63,6 +64,31 @@ def _sweep_into_full_disk(tmp_path: Path, disk: Path, env: dict | None = None) -
     n, path, command = int(m.group(1)), m.group(2), m.group(3)
     assert path == str(out) and "--resume" in command
     return out, n, command
+
+
+@pytest.fixture(scope="module")
+def filled(tmp_path_factory) -> tuple[Path, int, str]:
+    """One sweep that filled a small disk (the session copied off it, its point count and the
+    printed resume command), for the tests that then repair or resume it: each copies it back
+    onto a small disk of its own (``refill``) instead of sweeping again."""
+    base = tmp_path_factory.mktemp("filled")
+    with mounted_small_disk(base / "full") as disk:
+        out, n, command = _sweep_into_full_disk(base, disk)
+        kept = base / "s.h5"
+        shutil.copy(out, kept)
+    return kept, n, command
+
+
+def refill(filled: tuple[Path, int, str], disk: Path) -> tuple[Path, int, str]:
+    """The filled session onto ``disk`` (as full as the one it filled), its resume command pointing there."""
+    kept, n, command = filled
+    out = disk / "s.h5"
+    shutil.copy(kept, out)
+    words = shlex.split(command)
+    old = words[words.index("--out") + 1]
+    words[words.index("--out") + 1] = str(out)
+    assert old.endswith("/s.h5") and sorted(p.name for p in disk.iterdir()) == ["s.h5"]
+    return out, n, shlex.join(words)
 
 
 def _resume_elsewhere(tmp_path: Path, out: Path, n: int, command: str) -> None:
@@ -182,11 +208,11 @@ def _one_line_no_crash(r: subprocess.CompletedProcess, code: int, out: Path) -> 
 
 
 @pytest.mark.parametrize("env", [{}, {"VISNAV_NO_SPACE_CHECK": "1"}], ids=["checked", "enospc"])
-def test_repair_into_a_full_disk(tmp_path, small_disk, env):
+def test_repair_into_a_full_disk(tmp_path, small_disk, env, filled):
     """No room for the repaired copy: refused by the free-space check, or (check off) HDF5 never
     sees the ENOSPC (the copy is built in memory and written whole): one line, exit 2, no crash,
     no partial copy, the source untouched."""
-    out, n, _ = _sweep_into_full_disk(tmp_path, small_disk)
+    out, n, _ = refill(filled, small_disk)
     before = _sha(out)
     rep = small_disk / "rep.h5"
     r = _cli(["repair", str(out), "--out", str(rep)], tmp_path, env)
@@ -196,10 +222,10 @@ def test_repair_into_a_full_disk(tmp_path, small_disk, env):
 
 
 @pytest.mark.parametrize("env", [{}, {"VISNAV_NO_SPACE_CHECK": "1"}], ids=["checked", "enospc"])
-def test_resume_in_place_on_a_full_disk(tmp_path, small_disk, env):
+def test_resume_in_place_on_a_full_disk(tmp_path, small_disk, env, filled):
     """The resume's copy does not fit beside the session: exit 3, one line naming the session and
     "disk full", no traceback or crash, the session unchanged, no lock, reserve or temporary left."""
-    out, n, command = _sweep_into_full_disk(tmp_path, small_disk)
+    out, n, command = refill(filled, small_disk)
     before = _sha(out)
     words = shlex.split(command)[1:] + ["--ignore-free-space"]
     r = _cli(words, tmp_path, env)

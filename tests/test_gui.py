@@ -79,6 +79,13 @@ def png_pixels(path: Path) -> np.ndarray:
     return pg.functions.ndarray_from_qimage(rgb)[..., :3].copy()
 
 
+def colour_count(pixels: np.ndarray) -> int:
+    """Distinct RGB colours in an (h, w, 3) uint8 image (each packed into one integer: the same count
+    as ``np.unique(rows, axis=0)``, 20x faster on a screenshot)."""
+    px = pixels.reshape(-1, 3).astype(np.uint32)
+    return int(np.unique(px[:, 0] << 16 | px[:, 1] << 8 | px[:, 2]).size)
+
+
 def heat_map_region(window: LiveWindow, pixels: np.ndarray) -> np.ndarray:
     top_left = window.map_plot.mapTo(window, window.map_plot.rect().topLeft())
     w, h = window.map_plot.width(), window.map_plot.height()
@@ -160,7 +167,7 @@ def test_screenshot_is_not_blank_and_changes_as_points_arrive(app, recorded, tmp
     window.abort_button.click()
     wait_for(app, lambda: not window.controller.running)
     for px in (before, during, after):
-        assert px.shape[0] > 500 and len(np.unique(px.reshape(-1, 3), axis=0)) > 50  # not blank
+        assert px.shape[0] > 500 and colour_count(px) > 50  # not blank
     a, b, c = (heat_map_region(window, px) for px in (before, during, after))
     assert np.abs(a.astype(int) - b).sum() > 0 and np.abs(b.astype(int) - c).sum() > 0
     window.close()
@@ -265,7 +272,7 @@ def test_cli_replay_screenshot(app, recorded, tmp_path):  # app: QImage needs a 
     assert done.returncode == 0, done.stderr
     assert "replay complete: 87 of 87" in done.stdout and png.exists()
     px = png_pixels(png)
-    assert len(np.unique(px.reshape(-1, 3), axis=0)) > 50
+    assert colour_count(px) > 50
 
 
 def test_gui_without_display_is_a_one_line_error(tmp_path):
