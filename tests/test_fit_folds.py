@@ -123,3 +123,41 @@ def test_default_is_the_light_model_and_every_weighting_fits():
     for w in ("none", "samples", "light"):
         res = fit_calibration(_data(pts), GEOM.focal_length_m, FitOptions(orders=(1, 6), folds=3, weights=w))
         assert res.options.weights == w and np.isfinite(res.stats_of(6).cv_rms_m)
+
+
+def test_a_dark_point_a_little_brighter_than_every_other_dark_one_is_dark():
+    """The light threshold sits in the middle of the gap between the dark and the lit classes.  It sat at
+    the gap's bottom edge, so in the fold that held out the brightest dark point that point was "lit"; under
+    ``light`` its variance was the quadratic's extrapolation far below the lit range (a tiny weight), its
+    garbage residual passed the weight-standardised outlier rule, and the CV RMS of every order came out
+    ~650 um (the auto order 1) on a 5-deg sweep of tests/test_selfcal.py."""
+    from visnav_lab.calib.selection import light_threshold
+
+    rng = np.random.default_rng(3)
+    sums = np.concatenate([rng.uniform(1e-3, 2e-3, 100), rng.uniform(0.2, 0.8, 300)])
+    t, rule = light_threshold(sums)
+    assert "Otsu" in rule and np.isclose(np.log10(t), (np.log10(sums[:100].max()) + np.log10(sums[100:].min())) / 2)
+    assert 2.5e-3 < t < 0.2  # a dark point 25 % brighter than every other is still dark
+
+    pts = make_points(step=5.0, span=48.0)  # 400 points, 267 lit
+    clean = fit_calibration(_data(pts), GEOM.focal_length_m, FitOptions(weights="light"))
+    lit = np.flatnonzero(clean.selection.keep)
+    dark = np.flatnonzero((pts["sum"] < clean.selection.sum_threshold) & clean.data.in_front)
+    for j in dark[[1, 6, 7]]:  # (these three each broke the old rules' CV: auto order 3, CV RMS 79-344 um)
+        # the brightest dark point, reading the voltages of its nearest lit neighbour (beyond the field stop)
+        near = lit[np.argmin(np.hypot(pts["roll_deg"][lit] - pts["roll_deg"][j], pts["pitch_deg"][lit] - pts["pitch_deg"][j]))]
+        odd = {k: v.copy() for k, v in pts.items()}
+        odd["sum"][j] = 1.1 * pts["sum"][dark].max()
+        odd["vx"][j], odd["vy"][j] = pts["vx"][near], pts["vy"][near]
+        res = fit_calibration(_data(odd), GEOM.focal_length_m, FitOptions(weights="light"))
+        assert res.selection.dropped["dark"] == clean.selection.dropped["dark"]
+        assert res.chosen_order == clean.chosen_order, j
+        assert res.stats_of(res.chosen_order).cv_rms_m < 1.05 * clean.stats_of(res.chosen_order).cv_rms_m, j
+    # and the light model is not extrapolated below the sums it was fitted to
+    lit = clean.selection.keep
+    d = _data(pts)
+    below = light_variance_m2(d.light[lit], d.variance[lit], d.vx[lit], d.vy[lit], d.gx[lit], d.gy[lit],
+                              at=(np.array([1e-4, d.light[lit].min()]), d.vx[lit][:2], d.vy[lit][:2]))
+    at_min = light_variance_m2(d.light[lit], d.variance[lit], d.vx[lit], d.vy[lit], d.gx[lit], d.gy[lit],
+                               at=(np.array([d.light[lit].min()] * 2), d.vx[lit][:2], d.vy[lit][:2]))
+    assert np.allclose(below, at_min)

@@ -8,8 +8,9 @@
    flag.  The threshold comes from the data: Otsu's two-class split of
    log10(sum), accepted only when the classes are clearly separate (at least
    one decade between their means and a between-class share of variance of
-   at least 0.8); otherwise there is no dark population and no point is
-   dropped for light.  ``min_sum`` overrides the rule.  A sum <= 0 is
+   at least 0.8), the threshold in the middle (in log10) of the gap between
+   the brightest dark and the dimmest lit point; otherwise there is no dark
+   population and no point is dropped for light.  ``min_sum`` overrides the rule.  A sum <= 0 is
    always dark;
 4. gross outliers: points whose residual to a moderate-order fit is more
    than ``outlier_k`` robust standard deviations (1.4826 MAD) above the
@@ -81,6 +82,9 @@ def light_threshold(sum_values: NDArray[np.float64]) -> tuple[float, str]:
         return 0.0, "too few points to split dark from lit; none dropped for light"
     logs = np.log10(s)
     t, share, lo, hi = otsu_split(logs)
+    below, above = logs[logs < t], logs[logs >= t]
+    if below.size and above.size:  # the middle of the empty gap, not its bottom edge: a point a little
+        t = (below.max() + above.min()) / 2  # brighter than every dark one of these is still dark
     if hi - lo >= DECADE_SEPARATION and share >= MIN_BETWEEN_SHARE:
         return float(10**t), (
             f"Otsu split of log10(sum): dark mean {10**lo:.3g}, lit mean {10**hi:.3g}, "

@@ -67,11 +67,16 @@ def metres_per_volt2(vx: NDArray, vy: NDArray, gx: NDArray, gy: NDArray, order: 
 def light_variance_m2(light: NDArray, variance: NDArray, vx: NDArray, vy: NDArray, gx: NDArray,
                       gy: NDArray, at: tuple[NDArray, NDArray, NDArray] | None = None) -> NDArray[np.float64]:
     """Variance in metres^2 of each point's mean position under the light model (see module doc), fitted to
-    these points; at them, or at the points ``at`` = (sum, Vx, Vy) (NaN where a sum is not positive)."""
+    these points; at them, or at the points ``at`` = (sum, Vx, Vy) (NaN where a sum is not positive).  A sum
+    outside the fitted points' range is taken at its end: the quadratic in log(sum) is not extrapolated (a
+    held-out point dimmer than every training point would get a huge variance, so a tiny weight, and its
+    garbage residual would pass the outlier rule that judges residuals by the weights)."""
     c0, c1, c2 = light_variance_model(light, variance)
     where = (light, vx, vy) if at is None else at
     s = np.asarray(where[0], float)
-    L = np.log(np.where(np.isfinite(s) & (s > 0), s, np.nan))
+    fitted = np.asarray(light, float)
+    fitted = fitted[np.isfinite(fitted) & (fitted > 0)]
+    L = np.log(np.clip(np.where(np.isfinite(s) & (s > 0), s, np.nan), fitted.min(), fitted.max()))
     var_v = np.exp(c0 + c1 * L + c2 * L * L)
     return var_v * metres_per_volt2(vx, vy, gx, gy, at=None if at is None else (where[1], where[2]))
 
