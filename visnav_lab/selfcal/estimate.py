@@ -13,17 +13,23 @@ held at the survey and the rest solved again (``_estimate``): a weakly seen dire
 on a design with little parallax, would otherwise soak up the residual's structure and drag the observable
 parameters with it.  The held directions are consider parameters: the covariance carries their full survey
 spread.  The unobservable parameters are reported *exactly* at the survey with its sigma: a value the data
-cannot separate from the calibration function would only echo the residual.  The residual is not trusted as white noise: a
-truncation residual is smooth over the detector and correlated, and what of it
-the rig parameters can mimic they absorb.  The covariance is taken in units of
-s, the residual's own rms, i.e. the white-noise covariance scaled by the reduced
-chi-square of the residual against its white part, (s / s_white)^2 >= 1, with
-s_white from the differences of nearest neighbours in the voltage plane
-(``_white_scale``), reported per parameter as ``variance_inflation`` (1 at the
-noise floor, 3.3 at order 12 on the four-beacon, three-yaw design).  Measured
-(tests/test_selfcal.py, tests/test_lever_arm.py): z-scores of the observable parameters over 10 seeds of
-data from the virtual lab's sensor have mean ~0.1 and spread ~1.0 (lever arm included), and at forced
-orders below the noise floor the sigmas are conservative (spread ~0.5).  The default
+cannot separate from the calibration function would only echo the residual.
+
+The residual is not trusted as white noise.  A truncation residual is a function of the voltage (the
+focal-plane position) only, the same for every beacon and yaw imaging there, so most of it cancels in the
+rig parameters (they are seen through the differences between beacons and yaws at one voltage) or is
+absorbed by the calibration.  ``residual_field`` models it as white noise plus a stationary field in the
+voltage plane, K_ij = nugget delta_ij + sqrt(w_i w_j) k(|v_i - v_j|), with k a positive-definite kernel sum
+fitted to the residual's covariance binned by voltage separation (pairs across beacons and yaws included),
+and the covariance of the solved directions is the sandwich G (J^T K J / s^2 + I) G (G: the gain of the
+solve, J in units of s); the held directions add their survey spread.  ``variance_inflation`` (per
+parameter, in rig_estimate.json) is that variance over the one white noise at the nugget alone would give
+(>= 1).  Treating the whole residual as white noise of its own rms, (s / s_white)^2 = 4.6-5.8 times the
+white-noise variance on the lateral-effect sensor, over-counted it: z spread 0.39 over 10 seeds
+(tests/test_selfcal.py, the lab's default sensor).  Measured there now, z = (estimate - truth) / sigma of
+the observable parameters over 10 seeds (data from the virtual lab's sensor, a rig drawn from its survey
+prior, lever arm included): lateral-effect sensor mean -0.06, spread 0.88, max |z| 1.88 (inflation
+1.3-3.3); analytic sensor mean -0.38, spread 1.13, max |z| 2.03 (inflation 1.0-1.1).  The default
 order is the core's auto order on one beacon at one yaw, where every rig
 error is a smooth field the calibration absorbs, so it stops at the noise
 floor of the sensor, not at the rig's error.
@@ -32,7 +38,7 @@ Points: the calibration core's selection (in front, finite, lit, gross
 outliers against the projected residual at the surveyed rig).  A seeded
 quarter is held out: the rig is estimated on the rest, and the held-out RMS
 of g(theta) - H c is reported for the surveyed and for the estimated rig;
-the reported estimate then uses every point.
+the reported estimate then uses every point (``SelfCalOptions(holdout=0)``: no held-out check).
 """
 
 from __future__ import annotations
