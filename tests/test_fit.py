@@ -204,6 +204,12 @@ def test_the_forced_order_verdict_agrees_with_the_true_between_node_ratio(case, 
     order 27 (2.60x) at 1.82x; unweighted, paper_2deg.h5's order 20 (2.33x) at 1.98x."""
     res, truth = request.getfixturevalue(case)
     assert verdict_disagreements(res, truth) == []
+    for o in res.orders:  # the words follow the estimate and its range
+        ratio, lo, hi, best, beyond = res.verdict_ratio(o)
+        ok, text = res.order_verdict(o)
+        assert beyond and lo <= ratio <= hi and f"{ratio:.2f} x (one standard error over the folds: {lo:.2f}-{hi:.2f} x)" in text
+        assert ok == (hi <= 2.0)
+        assert ("NOT USABLE AS ASKED" in text) == (ratio > 2.0) and ("MAY NOT BE USABLE AS ASKED" in text) == (ratio <= 2.0 < hi)
     if case == "golden_session_fit":
         assert truth_rms(res, 20, truth) > 2.2 * min(truth_rms(res, o, truth) for o in res.orders)
         ok, text = res.order_verdict(20)  # not called plainly usable
