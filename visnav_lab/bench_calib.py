@@ -184,7 +184,8 @@ def bench_high_orders(step: float = 1.0, top: int = 40, sensor=None) -> dict:
     """Issue 12 item 3: the roughness penalty chosen per order by cross-validation against the ridge-only
     fit, both fitted in this run on the paper's grid (``step`` deg) through the virtual lab's sensor
     (``sensor``: another ``SensorModel``): the between-node error per order (rms over x and y, and
-    max |e|), and the remedy's cost (fit time ratio)."""
+    max |e|), the remedy's cost (fit time ratio) and the forced-order verdict per order against the true
+    between-node ratio to the best order."""
     from visnav_lab.calib.fit import CalibrationData, FitOptions, fit_calibration
 
     rig = load_rig()
@@ -203,11 +204,17 @@ def bench_high_orders(step: float = 1.0, top: int = 40, sensor=None) -> dict:
         p_rms, p_max = between_error(plain, order, truth)
         r_rms, r_max = between_error(remedy, order, truth)
         s = remedy.stats_of(order)
+        ratio, lo, hi, _, _ = remedy.verdict_ratio(order)
         rows.append({"order": order, "plain_rms_m": p_rms, "plain_max_m": p_max, "remedy_rms_m": r_rms,
                      "remedy_max_m": r_max, "roughness": s.roughness, "effective_dof": s.effective_dof,
-                     "n_coeffs": s.n_coeffs, "cv_rms_m": s.cv_rms_m, "cv_rms_plain_m": s.cv_rms_plain_m})
+                     "n_coeffs": s.n_coeffs, "cv_rms_m": s.cv_rms_m, "cv_rms_plain_m": s.cv_rms_plain_m,
+                     "verdict_ratio": ratio, "verdict_range": [lo, hi], "usable": remedy.order_verdict(order)[0]})
     by = {r["order"]: r for r in rows}
     best = min(r["remedy_rms_m"] for r in rows)
+    for r in rows:
+        r["true_ratio"] = r["remedy_rms_m"] / best
+    # the forced-order verdict against the truth where the true ratio is clearly on one side of 2x
+    wrong = [r["order"] for r in rows if (r["true_ratio"] > 2.3 and r["usable"]) or (r["true_ratio"] < 1.7 and not r["usable"])]
     ref = min(rows, key=lambda r: r["plain_rms_m"])["order"]  # the best order without the remedy
     above = [r for r in rows if r["order"] >= ref]
     worst_above = max(r["remedy_rms_m"] for r in above)
@@ -227,7 +234,10 @@ def bench_high_orders(step: float = 1.0, top: int = 40, sensor=None) -> dict:
             figure(f"orders {ref}..{remedy.orders[-1]} (from the ridge-only best up): worst rms / best order's",
                    worst_above / best, "x", "<=", 2.0),
             figure("fit CPU time with the penalty chosen by CV / ridge only", ratio, "x", "<=", 4.0),
+            figure("forced-order verdicts contradicting the true between-node ratio (usable above 2.3x, "
+                   "not usable below 1.7x)", len(wrong), "orders", "<=", 0),
         ],
+        "verdict_contradictions": wrong,
     }
 
 
