@@ -107,12 +107,12 @@ def test_each_value_rule_is_one_line_in_check_fit_and_replay(tmp_path, rule):
     edit, where, words = RULES[rule]
     edit = {"timestamp going backwards": _backwards, "row count mismatch": _shorter}.get(rule, edit)
     bad = _copy(V2, tmp_path / "bad.h5", edit)
-    check = run_cli(["check", str(bad)], tmp_path)
+    check, fit, replay = run_all([["check", str(bad)],  # side by side: each only reads the file
+                                  ["fit", str(bad), "--orders", "1:2", "--out", str(tmp_path / "fit"), "--quiet"],
+                                  ["replay", str(bad), "--out", str(tmp_path / "r.h5")]], tmp_path)
     assert check.code == 2 and "Traceback" not in check.err, check.out + check.err
     probs = _problems(check.out)
     assert probs and where in probs[0] and words in probs[0], check.out
-    fit, replay = run_all([["fit", str(bad), "--orders", "1:2", "--out", str(tmp_path / "fit"), "--quiet"],
-                           ["replay", str(bad), "--out", str(tmp_path / "r.h5")]], tmp_path)
     for r in (fit, replay):
         _one_line(r, bad, where, words)
     assert not (tmp_path / "fit").exists() and not (tmp_path / "r.h5").exists()
