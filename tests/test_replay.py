@@ -231,6 +231,9 @@ def test_emulated_psd_answers_from_the_nearest_recorded_point(recorded):
 
 
 def test_emulate_cli_replay(recorded, tmp_path):
+    bad = subprocess.Popen([sys.executable, "-m", "visnav_lab", "emulate", "--replay", str(recorded), "--rig",
+                            str(ROOT / "fixtures" / "rigs" / "paper.toml")], stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)  # refused; runs meanwhile
     proc = subprocess.Popen([sys.executable, "-m", "visnav_lab", "emulate", "--replay", str(recorded)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -248,21 +251,34 @@ def test_emulate_cli_replay(recorded, tmp_path):
         assert proc.wait(10) == 0
         proc.stdout.close()
         proc.stderr.close()
-    bad = subprocess.run([sys.executable, "-m", "visnav_lab", "emulate", "--replay", str(recorded), "--rig",
-                          str(ROOT / "fixtures" / "rigs" / "paper.toml")], capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and "--replay" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    _, bad_err = bad.communicate(timeout=60)
+    assert bad.returncode == 2 and "--replay" in bad_err and len(bad_err.strip().splitlines()) == 1
+
+
+def _cli_side_by_side(*argvs: list[str], timeout: float = 120) -> list[subprocess.CompletedProcess]:
+    """``visnav-lab`` runs started together (they read the same session, write different outputs)."""
+    procs = [subprocess.Popen([sys.executable, "-m", "visnav_lab", *a], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for a in argvs]
+    done = []
+    for a, p in zip(argvs, procs):
+        try:
+            out, err = p.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.communicate()
+            raise
+        done.append(subprocess.CompletedProcess(a, p.returncode, out, err))
+    return done
 
 
 def test_replay_fit_orders_explicit_beyond_support_is_refused_default_is_capped(recorded, tmp_path):
-    explicit = subprocess.run([sys.executable, "-m", "visnav_lab", "replay", str(recorded), "--out",
-                               str(tmp_path / "e.h5"), "--fit", "--orders", "1:40"],
-                              capture_output=True, text=True, timeout=120)
+    explicit, default = _cli_side_by_side(
+        ["replay", str(recorded), "--out", str(tmp_path / "e.h5"), "--fit", "--orders", "1:40"],
+        ["replay", str(recorded), "--out", str(tmp_path / "d.h5"), "--fit"])
     assert explicit.returncode == 2, explicit.stderr
     last = explicit.stderr.strip().splitlines()[-1]
     assert "use --orders 1:" in last and "Traceback" not in explicit.stderr
     assert not (tmp_path / "e-fit").exists()
-    default = subprocess.run([sys.executable, "-m", "visnav_lab", "replay", str(recorded), "--out",
-                              str(tmp_path / "d.h5"), "--fit"], capture_output=True, text=True, timeout=120)
     assert default.returncode == 0, default.stderr
     assert "capped" in default.stderr and (tmp_path / "d-fit" / "calibration.h5").exists()
     assert "not recorded (called from Python)" not in (tmp_path / "d-fit" / "report.html").read_text()
