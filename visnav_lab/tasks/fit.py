@@ -9,7 +9,6 @@ it was (absent, or the previous results).
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import sys
 from pathlib import Path
@@ -19,7 +18,7 @@ from visnav_lab.calib.basis import n_coeffs
 from visnav_lab.calib.fit import CalibrationData, FitOptions, FitResult, Progress, fit_calibration
 from visnav_lab.calib.model import save_calibration
 from visnav_lab.errors import VisnavError
-from visnav_lab.files import check_result_dir, ensure_free_space, is_disk_full, replace_dir, sha256_of
+from visnav_lab.files import check_result_dir, ensure_free_space, is_disk_full, replace_dir, sha256_of, temp_beside
 from visnav_lab.session import read_session
 
 COMPARE_SUFFIX = "-compare"  # compare's default result directory is the fit's sibling NAME-compare/
@@ -135,7 +134,7 @@ def prepare_result_dir(out: Path, shown: str | Path, needed_bytes: int, what: st
     except OSError as exc:
         raise VisnavError(f"{shown}: cannot create its folder {_shown_parent(shown)} "
                           f"({exc.strerror or exc}); choose another --out") from None
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    tmp = temp_beside(out)
     shutil.rmtree(tmp, ignore_errors=True)
     try:
         tmp.mkdir()
