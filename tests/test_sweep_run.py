@@ -514,3 +514,31 @@ def test_resume_with_other_serials_is_refused_unless_accepted_and_info_lists_eve
     assert "instruments at the start after 0 points (--emulate): gimbal esp301 ESP301 serial B000001, B000002" in info
     assert (f"instruments at the resume after {done} points (the rig's [devices]): gimbal esp301 ESP301 serial B001001, "
             "B001002; psd kpa101 KPA101 serial") in info
+
+
+MULTI = RIG.replace("beacon_m = [1.5716, 0, 0]", "beacon_m = [1.5716, 0, 0]\n"
+                    "extra_beacons_m = [[1.5716, 0.25, 0.0], [1.5716, 0.0, 0.25]]").replace(
+    "samples_per_point = 4", "samples_per_point = 4\nbeacons = [0, 1, 2]")
+
+
+def test_a_three_beacon_visnav_sweep_survives_garbled_lines_lost_bytes_and_a_reset(tmp_path):
+    """One stream per point (pipelined start) under the VISNAV link's faults: every point has a row per
+    beacon, each beacon's own spot, and the driver's recoveries are logged."""
+    r = rig(MULTI)
+    spec = "psd:drop=0.03,garbage=0.03,reset@40000/out"
+    with VirtualLab(r, psd="visnav", time_scale=FAST, faults=spec, seed=5) as lab:
+        out = run_sweep(r, tmp_path / "s.h5", lab=lab, handle_signals=False)
+        counts = lab.plans["psd"].counts
+    assert out.status == "complete", out.reason
+    assert counts["drop"] >= 1 and counts["garbage"] >= 1 and counts["reset"] == 1
+    plan = build_plan(r)
+    s = read_session(tmp_path / "s.h5")
+    p = s.points
+    assert s.attrs["status"] == "complete" and s.n_points == 3 * len(plan)
+    assert sorted(p["plan_index"].astype(int)) == sorted(list(range(len(plan))) * 3)
+    centre = (p["roll_deg"] == 0) & (p["pitch_deg"] == 0)
+    vx = {int(b): v for b, v in zip(p["beacon"][centre], p["vx"][centre])}
+    assert sorted(vx) == [0, 1, 2] and abs(vx[0] - vx[1]) > 0.05  # each beacon its own spot
+    assert np.all(p["n_samples"] == 4)
+    link = " ".join(m for k, m in zip(kinds(s), messages(s)) if k == "link")
+    assert "psd driver recovered on its own" in link and "settings re-applied after a reset" in link
