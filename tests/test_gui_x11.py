@@ -237,26 +237,53 @@ def assert_fits(shown: dict) -> None:
         assert v0 <= x and x + w <= v0 + vw, (text, x, w, c["viewport"])
 
 
+def run_probes(*runs: tuple[VirtualDesktop, tuple[str, ...]]) -> list[dict]:
+    """Several probes side by side, each on its own desktop (``run_probe``'s result for each)."""
+    procs = [subprocess.Popen([sys.executable, __file__, "probe", *args], env=desk.env, cwd=ROOT, text=True,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE) for desk, args in runs]
+    shown = []
+    for p in procs:
+        try:
+            out, err = p.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.communicate()
+            raise
+        assert p.returncode == 0, err
+        shown.append(json.loads(out.strip().splitlines()[-1]))
+    return shown
+
+
 def test_window_fits_a_laptop_screen_with_every_button_on_it(laptop, small, tmp_path):
-    for desk in (laptop, small):
-        shown = run_probe(desk, "--out", str(tmp_path / f"s{desk.width}.h5"))["before"]
+    desks = (laptop, small)
+    for desk, probed in zip(desks, run_probes(*[(d, ("--out", str(tmp_path / f"s{d.width}.h5"))) for d in desks])):
+        shown = probed["before"]
         assert shown["screen"][2:] == [desk.width, desk.height]
         assert_fits(shown)
         assert {"Start", "Pause", "Resume", "Abort"} <= set(shown["buttons"])
         assert shown["filled"] == 0 and f"0 recorded, {TOTAL} to go" in shown["progress"]
 
 
-def half_done(path: Path, after: int = 30) -> Path:
-    """A real emulated sweep of the paper rig at 10 deg, aborted after ``after`` points."""
+@pytest.fixture(scope="module")
+def half_done_source(tmp_path_factory) -> Path:
+    """A real emulated sweep of the paper rig at 10 deg, aborted after 30 points (made once)."""
     from visnav_lab.gui.desktop import half_done_session
 
-    return half_done_session(path, RIG, float(STEP), after)
+    return half_done_session(tmp_path_factory.mktemp("half") / "half.h5", RIG, float(STEP), 30)
 
 
-def test_resume_fits_800x600_with_every_button_and_text_inside(tiny, tmp_path):
+@pytest.fixture
+def half_done(half_done_source, tmp_path) -> Path:
+    """This test's own copy of the half-done session (the test resumes it)."""
+    out = tmp_path / "half.h5"
+    shutil.copy(half_done_source, out)
+    return out
+
+
+def test_resume_fits_800x600_with_every_button_and_text_inside(tiny, half_done):
     """After an abort (or with --resume) Start reads "Resume session": the control column still holds
     all four buttons unclipped and wraps its texts inside it on an 800x600 screen."""
-    out = half_done(tmp_path / "half.h5")
+    out = half_done
     shown = run_probe(tiny, "--out", str(out), "--resume", "--then-abort")
     for when in ("before", "aborted"):
         seen = shown[when]
@@ -266,8 +293,8 @@ def test_resume_fits_800x600_with_every_button_and_text_inside(tiny, tmp_path):
     assert "aborted" in shown["aborted"]["status"] and "--resume" in shown["aborted"]["hint"]
 
 
-def test_resume_shows_the_recorded_points_before_start(laptop, tmp_path):
-    out = half_done(tmp_path / "half.h5")
+def test_resume_shows_the_recorded_points_before_start(laptop, half_done):
+    out = half_done
     s = read_session(out)
     n = s.n_points
     cells = len(set(int(g) for g in s.points["grid_index"] if g >= 0))
