@@ -36,17 +36,38 @@ def pose_run(tmp_path_factory):
     return code, out
 
 
+def _binom_miss_limit(n: int, p_inside: float, quantile: float = 0.999) -> int:
+    """The most points outside that an honest covariance gives at ``quantile``: binomial(n, 1 - p_inside)."""
+    from scipy.stats import binom
+
+    return int(binom.ppf(quantile, n, 1.0 - p_inside))
+
+
 def test_pose_recovers_the_gimbal_angles_within_its_own_3_sigma(pose_run):
-    """The issue's check: >= 99 % of points with all three angles within 3 sigma of their own covariance, that
-    covariance neither too large nor too small (rms(error / sigma) in [0.8, 1.25]). The session's noise grows
-    towards the edge of the field; each point's sigma comes from a fit to GLSDC's residuals, never the encoders."""
+    """The issue's check: >= 99 % of points within 3 sigma of their own covariance, read for a 3x3 covariance as
+    the 3-sigma ellipsoid (chi2, 3 dof, <= 14.16: expectation 99.73 %); the per-angle box (all three angles
+    within 3 sigma each: expectation 0.9973^3 = 99.19 %, so ">= 99 %" would fail a perfect covariance about a
+    third of the time on 161 points) judged against its own binomial spread; the covariance neither too large
+    nor too small (rms(error / sigma) in [0.8, 1.25]). The session's noise grows towards the edge of the field;
+    each point's sigma comes from a fit to GLSDC's residuals, never the encoders."""
+    from scipy.stats import chi2, norm
+
     code, out = pose_run
     assert code == 0
     doc = json.loads((out / "pose.json").read_text())
     s = doc["summary"]
+    n = s["n_solved"]
     assert doc["beacons"] == [0, 1, 2, 3, 4] and s["n_points"] == 169
-    assert s["n_solved"] >= 150 and set(s["not_solved"]) <= {"fewer than 4 beacons"}
-    assert s["fraction_within_3sigma"] >= 0.99, s
+    assert n >= 150 and set(s["not_solved"]) <= {"fewer than 4 beacons"}
+    p1 = norm.cdf(3) - norm.cdf(-3)  # |z| <= 3 in one dimension
+    assert s["chi2_att_3sigma"] == pytest.approx(chi2.ppf(p1, 3), rel=1e-12) == pytest.approx(14.156, abs=1e-3)
+    assert s["expected_fraction_in_3sigma_ellipsoid"] == pytest.approx(p1, rel=1e-12)
+    assert s["expected_fraction_all_angles_within_3sigma"] == pytest.approx(p1**3, rel=1e-12)
+    assert s["fraction_in_3sigma_ellipsoid"] >= 0.99, s
+    assert s["n_outside_3sigma_ellipsoid"] == round(n * (1 - s["fraction_in_3sigma_ellipsoid"]))
+    misses = s["n_outside_all_angles_3sigma"]
+    assert misses == round(n * (1 - s["fraction_all_angles_within_3sigma"]))
+    assert misses <= _binom_miss_limit(n, p1**3), s
     assert all(0.8 <= r <= 1.25 for r in s["rms_over_sigma_per_angle"]), s
     table = {r["quantity"]: r for r in doc["table"]}
     assert all(table[f"{a} error"]["rms"] < 0.1 for a in ("roll", "pitch", "yaw"))
@@ -64,9 +85,12 @@ def test_pose_recovers_the_gimbal_angles_within_its_own_3_sigma(pose_run):
     pooled = s["pooled"]
     assert 0.2 < pooled["variance_factor"] < 0.8
     assert pooled["noise_sigma_m"] == pytest.approx(s["calibration_cv_rms_m"] * pooled["variance_factor"] ** 0.5)
-    assert pooled["fraction_within_3sigma"] < s["fraction_within_3sigma"]
+    assert pooled["fraction_all_angles_within_3sigma"] < s["fraction_all_angles_within_3sigma"]
+    assert pooled["fraction_in_3sigma_ellipsoid"] < s["fraction_in_3sigma_ellipsoid"]
     html = (out / "report.html").read_text()
     assert "Focal-plane noise" in html and "one pooled σ for every point" in html
+    assert "inside the attitude's 3σ ellipsoid" in html and "all three angles within 3σ each" in html
+    assert "Gaussian expectation" in html and "99.73 %" in html and "99.19 %" in html
 
 
 def test_the_calibration_never_saw_the_pose_session():
@@ -103,7 +127,15 @@ def test_pose_csv_against_the_session_encoders(pose_run):
     sig = np.array([[float(r[f"sig_sensor_{a}_m"]) for a in "xyz"] for r in ok])
     assert np.all(np.abs(err.mean(axis=0)) < 3 * np.median(sig, axis=0) / np.sqrt(len(ok)))
     unsolved = [r for r in rows if r["status"] != "ok"]
-    assert all(r["roll_est_deg"] == "" and int(r["n_beacons"]) < 4 for r in unsolved)
+    assert all(r["roll_est_deg"] == "" and r["chi2_att"] == "" and int(r["n_beacons"]) < 4 for r in unsolved)
+    # chi2_att = e^T P^-1 e is at least each angle's own (e_i / sigma_i)^2 (the Mahalanobis distance bounds
+    # every marginal one), and the rows inside 14.16 are the summary's ellipsoid fraction
+    c2 = np.array([float(r["chi2_att"]) for r in ok])
+    z = np.array([[float(r[f"{a}_err_deg"]) / float(r[f"sig_{a}_deg"]) for a in ("roll", "pitch", "yaw")] for r in ok])
+    assert np.all(c2 >= np.max(z**2, axis=1) * (1 - 1e-9))
+    assert not np.allclose(c2, np.sum(z**2, axis=1), rtol=1e-3)  # the angles' correlations are used
+    s = json.loads((out / "pose.json").read_text())["summary"]
+    assert np.mean(c2 <= s["chi2_att_3sigma"]) == pytest.approx(s["fraction_in_3sigma_ellipsoid"], abs=1e-12)
 
 
 def test_pose_report_is_one_self_contained_page(pose_run):
@@ -148,7 +180,8 @@ def test_the_rig_bias_is_removed_from_the_calibrated_points(tmp_path, capsys):
         assert _pose(session, cal, tmp_path / name) == 0
         result = json.loads((tmp_path / name / "pose.json").read_text())
         assert result["bias_removed_m"] == list(BIAS)
-        assert result["summary"]["fraction_within_3sigma"] >= 0.97, name
+        assert result["summary"]["fraction_all_angles_within_3sigma"] >= 0.97, name
+        assert result["summary"]["fraction_in_3sigma_ellipsoid"] >= 0.97, name
         table = {r["quantity"]: r for r in result["table"]}
         assert table["roll error"]["rms"] < 0.1 and table["pitch error"]["rms"] < 0.1, name
         assert (result["notes"] == []) == (name == "same"), result["notes"]  # a rig with another bias is said
@@ -279,6 +312,47 @@ def test_radial_noise_fit_recovers_a_known_law():
     one, one_bin = radial_noise_fit(t, e2, dof, 1)  # one bin: a constant, the pooled sum e2 / sum dof
     assert len(one_bin) == 1 and one[1:].tolist() == [0.0, 0.0]
     assert one[0] == pytest.approx(e2.sum() / dof.sum())
+
+
+def _random_covariances(rng, K: int) -> np.ndarray:
+    """K correlated 3x3 covariances (correlations up to ~0.9, sigmas spread 10x), in rad^2."""
+    A = rng.normal(size=(K, 3, 3)) * rng.uniform(0.2, 2.0, (K, 3, 1)) * 1e-3
+    return A @ np.swapaxes(A, 1, 2) + 1e-9 * np.eye(3)
+
+
+def test_the_ellipsoid_statistic_on_errors_of_a_known_covariance():
+    """Errors drawn from known 3x3 covariances (e = L w, L L^T = P, w standard normal, so e^T P^-1 e = |w|^2
+    exactly): chi2 is |w|^2, the ellipsoid fraction is 99.73 % within its binomial spread, and a covariance
+    0.7x too small (chi2 1/0.7 too large: 98.1 % inside) falls below that spread. The per-angle box on
+    uncorrelated angles matches 99.73 %^3 = 99.19 %, and on correlated ones it is more (Sidak)."""
+    from scipy.stats import binom
+
+    from visnav_lab.tasks.pose_lab import P_3SIGMA, attitude_chi2, chi2_3sigma, three_sigma_statistics
+
+    rng = np.random.default_rng(12)
+    K = 20000
+    P = _random_covariances(rng, K)
+    w = rng.normal(size=(K, 3))
+    e = np.einsum("kij,kj->ki", np.linalg.cholesky(P), w)
+    c2 = attitude_chi2(e, P)
+    np.testing.assert_allclose(c2, np.sum(w**2, axis=1), rtol=1e-8)
+    lo, hi = binom.ppf(0.0005, K, P_3SIGMA) / K, binom.ppf(0.9995, K, P_3SIGMA) / K
+    sig = np.sqrt(np.einsum("kii->ki", P))
+    st = three_sigma_statistics(e / sig, c2)
+    assert lo <= st["fraction_in_3sigma_ellipsoid"] <= hi, (lo, st["fraction_in_3sigma_ellipsoid"], hi)
+    assert st["n_outside_3sigma_ellipsoid"] == int(np.sum(np.sum(w**2, axis=1) > chi2_3sigma(3)))
+    assert 2.9 < st["mean_chi2_att"] < 3.1  # chi2(3): mean 3, known to +-0.03 over 20000 points
+    small = three_sigma_statistics(e / (np.sqrt(0.7) * sig), attitude_chi2(e, 0.7 * P))
+    assert small["fraction_in_3sigma_ellipsoid"] < lo, small
+    # the box: exactly P_3SIGMA^3 only for uncorrelated angles, more with correlations
+    z_ind = rng.normal(size=(K, 3))
+    box = three_sigma_statistics(z_ind, np.sum(z_ind**2, axis=1))["fraction_all_angles_within_3sigma"]
+    p3 = P_3SIGMA**3
+    assert binom.ppf(0.0005, K, p3) / K <= box <= binom.ppf(0.9995, K, p3) / K, box
+    assert st["fraction_all_angles_within_3sigma"] >= binom.ppf(0.0005, K, p3) / K
+    assert st["expected_fraction_all_angles_within_3sigma"] == pytest.approx(p3)
+    empty = three_sigma_statistics(np.zeros((0, 3)), np.zeros(0))
+    assert empty["fraction_in_3sigma_ellipsoid"] is None and empty["n_outside_3sigma_ellipsoid"] == 0
 
 
 def test_encoder_pose_carries_the_lever_arm_into_the_navigation_frames():

@@ -316,6 +316,52 @@ NOISE_COLUMNS = [Column("t_min", "t from"), Column("t_max", "t to"), Column("n_p
                  Column("model_sigma_m", "σ(t) fitted", unit="m", kind="sci")]
 
 
+THREE_SIGMA_COLUMNS = [Column("statistic", "within 3σ of the solver's own covariance", kind="text"),
+                       Column("observed", "observed", unit="%", sig=4),
+                       Column("expected", "Gaussian expectation", unit="%", sig=4),
+                       Column("outside", "points outside", kind="int"), Column("n", "of solved", kind="int"),
+                       Column("pooled", "with one pooled σ", unit="%", sig=4)]
+
+
+def _pct(v: Any) -> Any:
+    return None if v is None else 100 * v
+
+
+def three_sigma_rows(s: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The pose summary's two 'within 3σ' statistics (pose_lab.three_sigma_statistics), one row each, with
+    their Gaussian expectations and the pooled-σ comparison."""
+    pooled = s.get("pooled") or {}
+    n = s["n_solved"]
+    return [
+        {"statistic": f"inside the attitude's 3σ ellipsoid: e^T P^-1 e ≤ {fmt_sig(s['chi2_att_3sigma'], 4)} "
+                      "(χ², 3 dof; the 3-D region of 3σ's probability)",
+         "observed": _pct(s.get("fraction_in_3sigma_ellipsoid")),
+         "expected": _pct(s["expected_fraction_in_3sigma_ellipsoid"]),
+         "outside": s.get("n_outside_3sigma_ellipsoid"), "n": n,
+         "pooled": _pct(pooled.get("fraction_in_3sigma_ellipsoid"))},
+        {"statistic": "all three angles within 3σ each (a box; expectation exact for uncorrelated angles, "
+                      "a lower bound otherwise)",
+         "observed": _pct(s.get("fraction_all_angles_within_3sigma")),
+         "expected": _pct(s["expected_fraction_all_angles_within_3sigma"]),
+         "outside": s.get("n_outside_all_angles_3sigma"), "n": n,
+         "pooled": _pct(pooled.get("fraction_all_angles_within_3sigma"))},
+    ]
+
+
+def _three_sigma_note(s: Mapping[str, Any]) -> str:
+    """What the two 'within 3σ' statistics expect of an honest Gaussian covariance, so a reader can judge them."""
+    p1, p3, pe = (s[k] for k in ("expected_fraction_within_3sigma_per_angle",
+                                 "expected_fraction_all_angles_within_3sigma", "expected_fraction_in_3sigma_ellipsoid"))
+    return ("<p>Two readings of one check, each beside what an honest Gaussian covariance gives. The squared "
+            "Mahalanobis distance of the three angle errors against their own 3×3 covariance, e^T P^-1 e (pose.csv "
+            f"column chi2_att), is χ² with 3 dof: inside {fmt_sig(s['chi2_att_3sigma'], 4)} with probability "
+            f"{fmt_sig(100 * pe, 4)} %, the probability of |z| ≤ 3 in one dimension. Each angle alone is within 3σ "
+            f"with probability {fmt_sig(100 * p1, 4)} %, all three at once with {fmt_sig(100 * p1, 4)} %³ = "
+            f"{fmt_sig(100 * p3, 4)} % when the angles are uncorrelated, more when they are correlated (Šidák). "
+            f"The count outside is binomial: about n × {fmt_sig(100 * (1 - pe), 2)} % and "
+            f"n × {fmt_sig(100 * (1 - p3), 2)} % of n solved points.</p>")
+
+
 def _noise_html(s: Mapping[str, Any]) -> str:
     """The focal-plane noise model (bins and fit) and the pooled single-sigma comparison."""
     nm = s.get("noise_model") or {}
@@ -330,11 +376,15 @@ def _noise_html(s: Mapping[str, Any]) -> str:
     if nm.get("bins"):
         out.append(table_html(NOISE_COLUMNS, nm["bins"]))
     pooled = s.get("pooled") or {}
-    if "fraction_within_3sigma" in pooled:
+    if pooled.get("fraction_in_3sigma_ellipsoid") is not None:
         out.append("<p>For comparison, one pooled σ for every point (the calibration's cross-validated rms "
                    f"{fmt_sig(s['calibration_cv_rms_m'] * 1e6, 3)} µm × the a-posteriori variance factor "
                    f"{fmt_sig(pooled['variance_factor'], 3)} = {fmt_sig(pooled['noise_sigma_m'] * 1e6, 3)} µm): "
-                   f"{fmt_sig(100 * pooled['fraction_within_3sigma'], 4)} % within 3σ, rms/σ roll/pitch/yaw "
+                   f"{fmt_sig(100 * pooled['fraction_in_3sigma_ellipsoid'], 4)} % inside the 3σ ellipsoid "
+                   f"(expectation {fmt_sig(100 * pooled['expected_fraction_in_3sigma_ellipsoid'], 4)} %), "
+                   f"{fmt_sig(100 * pooled['fraction_all_angles_within_3sigma'], 4)} % with all three angles "
+                   f"within 3σ each (expectation {fmt_sig(100 * pooled['expected_fraction_all_angles_within_3sigma'], 4)}"
+                   " %), rms/σ roll/pitch/yaw "
                    + "/".join(fmt_sig(v, 3) for v in pooled["rms_over_sigma_per_angle"]) + ".</p>")
     return "".join(out)
 
@@ -342,17 +392,26 @@ def _noise_html(s: Mapping[str, Any]) -> str:
 def pose_page(doc: Mapping[str, Any], grid: Mapping[str, Any], csv_name: str, json_name: str) -> str:
     """The HTML of ``pose``'s report.html: summary, statistics table, noise model, maps over the grid."""
     s = doc["summary"]
+    p1 = s["expected_fraction_within_3sigma_per_angle"]
     parts = [
         ("<h2>Summary</h2><ul>"
         f"<li>gimbal points: {s['n_points']}, solved {s['n_solved']} "
         f"({esc(', '.join(f'{n} {w}' for w, n in s['not_solved'].items()) or 'all solved')})</li>"
         f"<li>beacons: {esc(', '.join(str(b) for b in doc['beacons']))} (lab frame positions in the session's rig)</li>"
-        f"<li>within 3σ of the solver's own covariance, all three angles: "
-        f"<b>{fmt_sig(100 * s['fraction_within_3sigma'], 4)} %</b> of solved points</li>"
+        + (f"<li>within 3σ of the solver's own covariance: "
+           f"<b>{fmt_sig(100 * s['fraction_in_3sigma_ellipsoid'], 4)} %</b> of solved points inside the attitude's "
+           f"3σ ellipsoid (Gaussian expectation {fmt_sig(100 * s['expected_fraction_in_3sigma_ellipsoid'], 4)} %); "
+           f"{fmt_sig(100 * s['fraction_all_angles_within_3sigma'], 4)} % with all three angles within 3σ each "
+           f"(expectation ≥ {fmt_sig(100 * s['expected_fraction_all_angles_within_3sigma'], 4)} %)</li>"
+           if s.get("fraction_in_3sigma_ellipsoid") is not None else "") +
         f"<li>eq. 3 bias removed from the calibrated points: {esc(doc['bias_removed_m'])} m (issue 12)</li>"
         "</ul>"),
+        "<h2>Within 3σ of the solver's own covariance</h2>",
+        table_html(THREE_SIGMA_COLUMNS, three_sigma_rows(s)),
+        _three_sigma_note(s),
         "<h2>Errors</h2>",
         table_html(POSE_COLUMNS, doc["table"]),
+        f"<p>within 3σ (own): per quantity; Gaussian expectation {fmt_sig(100 * p1, 4)} %.</p>",
         _noise_html(s),
     ]
     for note in doc.get("notes", []):

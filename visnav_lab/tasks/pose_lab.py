@@ -29,6 +29,13 @@ from each bin's degrees of freedom), and GLSDC solved again with every point wei
 comparison ``pose.json`` keeps the single pooled sigma of the first solve (the calibration's rms times the
 a-posteriori variance factor) and its statistics under ``summary.pooled``.
 
+"Within 3 sigma of its own covariance" is reported two ways, each beside its Gaussian expectation
+(:func:`three_sigma_statistics`): the fraction of points inside the 3-sigma ellipsoid of their 3x3 angle
+covariance P, chi2_att = e^T P^-1 e <= 14.16 (the chi-square 3-dof quantile of 99.73 %, the probability of
+|z| <= 3 in one dimension; expectation 99.73 %), and the fraction with all three angles within 3 sigma each
+(a box; expectation 0.9973^3 = 99.19 % for uncorrelated angles, more for correlated ones by Sidak's
+inequality). ``pose.csv`` carries chi2_att per point.
+
 Outputs (all or nothing, ``check_result_dir``): ``pose.csv`` (one row per gimbal point),
 ``pose.json`` (statistics, provenance) and ``report.html``.
 """
@@ -63,10 +70,11 @@ NOISE_ALARM = 2.0  # a bin's residual sigma above this x the calibration's rms: 
 RESULT_MARKER = "pose.json"
 CSV_COLUMNS = ("point", "roll_deg", "pitch_deg", "yaw_deg", "n_beacons", "status",
                "roll_est_deg", "pitch_est_deg", "yaw_est_deg", "roll_err_deg", "pitch_err_deg", "yaw_err_deg",
-               "sig_roll_deg", "sig_pitch_deg", "sig_yaw_deg",
+               "sig_roll_deg", "sig_pitch_deg", "sig_yaw_deg", "chi2_att",
                "sensor_err_x_m", "sensor_err_y_m", "sensor_err_z_m", "sig_sensor_x_m", "sig_sensor_y_m",
                "sig_sensor_z_m", "crb_att_x_deg", "crb_att_y_deg", "crb_att_z_deg")
 ANGLES = ("roll", "pitch", "yaw")
+P_3SIGMA = math.erf(3.0 / math.sqrt(2.0))  # 0.99730: P(|z| <= 3) of one Gaussian component
 
 
 def gimbal_angles(C: np.ndarray) -> np.ndarray:
@@ -224,8 +232,8 @@ def pose_session(session_path: str | Path, cal_path: str | Path, out_dir: str | 
     C_enc, p_true, pinhole = encoder_pose(g, enc_roll, enc_pitch, yaw)
 
     enc = np.column_stack([enc_roll, enc_pitch, yaw])
-    ok, angles, err, sig_ang, s_err, sig_s = _errors(sol, C_enc, p_true, enc, pinhole)
-    ok_p, _, err_p, sig_p, _, _ = _errors(pooled_sol, C_enc, p_true, enc, pinhole)
+    ok, angles, err, sig_ang, s_err, sig_s, chi2_att = _errors(sol, C_enc, p_true, enc, pinhole)
+    ok_p, _, err_p, sig_p, _, _, chi2_p = _errors(pooled_sol, C_enc, p_true, enc, pinhole)
     visible = meas.visible
     # the bound at the encoders' pose with the noise model's sigmas (a pooled sensor sigma without one)
     point_sigma = noise.get("point_sigma_m")
@@ -233,8 +241,6 @@ def pose_session(session_path: str | Path, cal_path: str | Path, out_dir: str | 
                                      sensor.sigma_m if point_sigma is None else point_sigma, visible)
     crb_att = sigma_attitude_deg(invert_information(info))
 
-    within = np.abs(err) <= 3 * sig_ang
-    all_within = np.all(within, axis=1) & ok
     n_ok = int(ok.sum())
     reasons: dict[str, int] = {}
     for s in np.asarray(sol.status).astype(str)[~ok]:
@@ -263,20 +269,18 @@ def pose_session(session_path: str | Path, cal_path: str | Path, out_dir: str | 
         for k in ("rms", "max_abs", "mean"):
             r.pop(k, None)
     summary = {"n_points": n_points, "n_solved": n_ok, "not_solved": reasons,
-               "fraction_within_3sigma": float(all_within.sum() / n_ok) if n_ok else 0.0,
-               "fraction_within_3sigma_per_angle": (within[ok].mean(axis=0).tolist() if n_ok else None),
+               **three_sigma_statistics(err[ok] / sig_ang[ok], chi2_att[ok]),
                "median_sigma_deg": (np.median(sig_ang[ok], axis=0).tolist() if n_ok else None),
-               "rms_over_sigma_per_angle": (np.sqrt(np.mean((err[ok] / sig_ang[ok]) ** 2, axis=0)).tolist()
-                                            if n_ok else None),
                "calibration_cv_rms_m": sigma_cal, "residual_dof": dof_all,
                "noise_model": {k: v for k, v in noise.items() if k != "point_sigma_m"},
-               "pooled": _pooled_summary(ok_p, err_p, sig_p, sigma, factor2)}
+               "pooled": {"noise_sigma_m": sigma, "variance_factor": factor2,
+                          **three_sigma_statistics(err_p[ok_p] / sig_p[ok_p], chi2_p[ok_p])}}
     rows = []
     n_beacons = np.asarray(sol.n_beacons, int)
     status = np.asarray(sol.status).astype(str)
     for k in range(n_points):
         vals = [k, roll_c[k], pitch_c[k], yaw[k], int(n_beacons[k]), status[k], *angles[k], *err[k], *sig_ang[k],
-                *s_err[k], *sig_s[k], *crb_att[k]]
+                chi2_att[k], *s_err[k], *sig_s[k], *crb_att[k]]
         rows.append(dict(zip(CSV_COLUMNS, vals)))
     inputs = {"session": session_path, "calibration": cal_path}
     from visnav_lab.report.page import provenance
@@ -371,7 +375,8 @@ def encoder_pose(g: Any, roll_deg: np.ndarray, pitch_deg: np.ndarray, yaw_deg: n
 def _errors(sol: Any, C_enc: np.ndarray, p_true: np.ndarray, enc_deg: np.ndarray, pinhole_m: np.ndarray
             ) -> tuple[np.ndarray, ...]:
     """(ok, angles, angle errors (deg), their sigma from the solver's covariance, pinhole position error in the
-    lab (m) against ``pinhole_m`` (per point, or one lab point), its sigma) per point; NaN where not solved."""
+    lab (m) against ``pinhole_m`` (per point, or one lab point), its sigma, the angle errors' chi2 against their
+    3x3 covariance (:func:`attitude_chi2`)) per point; NaN where not solved."""
     from visnav_lab.nav.rotations import quat_to_dcm, skew
 
     ok = np.asarray(sol.status) == "ok"
@@ -391,20 +396,56 @@ def _errors(sol: Any, C_enc: np.ndarray, p_true: np.ndarray, enc_deg: np.ndarray
     J = np.concatenate([Ct @ skew(p_est), -Ct], axis=-1)
     sig_s = np.sqrt(np.einsum("kii->ki", J @ P @ np.swapaxes(J, -1, -2)))
     s_err = -np.einsum("kij,kj->ki", Ct, p_est) - pinhole_m
-    for a in (angles, err, sig_ang, s_err, sig_s):
+    chi2_att = attitude_chi2(np.radians(np.where(ok[:, None], err, 0.0)), P_ang)
+    for a in (angles, err, sig_ang, s_err, sig_s, chi2_att):
         a[~ok] = np.nan
-    return ok, angles, err, sig_ang, s_err, sig_s
+    return ok, angles, err, sig_ang, s_err, sig_s, chi2_att
 
 
-def _pooled_summary(ok: np.ndarray, err: np.ndarray, sig: np.ndarray, sigma: float, factor2: float
-                    ) -> dict[str, Any]:
-    """The angle statistics with one pooled sigma for every point (the comparison in pose.json)."""
-    out: dict[str, Any] = {"noise_sigma_m": sigma, "variance_factor": factor2}
-    if ok.any():
-        z = err[ok] / sig[ok]
-        out.update(fraction_within_3sigma=float(np.mean(np.all(np.abs(z) <= 3, axis=1))),
-                   fraction_within_3sigma_per_angle=np.mean(np.abs(z) <= 3, axis=0).tolist(),
-                   rms_over_sigma_per_angle=np.sqrt(np.mean(z**2, axis=0)).tolist())
+def chi2_3sigma(dof: int = 3) -> float:
+    """The chi-square (``dof`` degrees of freedom) quantile of probability P_3SIGMA = 0.9973: the ellipsoid
+    e^T P^-1 e <= it holds a Gaussian error with the probability that |z| <= 3 has in one dimension
+    (14.16 for 3 dof)."""
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(P_3SIGMA, dof))
+
+
+def attitude_chi2(err: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """e^T P^-1 e (K,) of errors ``err`` (K,n) against their covariances ``P`` (K,n,n), the same units
+    (the squared Mahalanobis distance, the NEES: chi-square with n dof for an honest Gaussian covariance)."""
+    e = np.asarray(err, float)
+    return np.einsum("ki,ki->k", e, np.linalg.solve(np.asarray(P, float), e[..., None])[..., 0])
+
+
+def three_sigma_statistics(z: np.ndarray, chi2_att: np.ndarray) -> dict[str, Any]:
+    """The two ways of reading 'within 3 sigma of its own covariance' over solved points, each with its
+    expectation for an honest Gaussian covariance, from the angle errors over their one-sigma ``z`` (K,3) and
+    their chi2 against the 3x3 covariance ``chi2_att`` (K,):
+
+    * inside the 3-sigma ellipsoid: chi2_att <= chi2_3sigma(3) = 14.16, expectation P_3SIGMA = 99.73 %;
+    * all three angles within 3 sigma each: expectation P_3SIGMA^3 = 99.19 % for uncorrelated angles, and
+      at least that for correlated ones (Sidak's inequality), so 99.19 % is the lower bound of the
+      expectation (a box, the issue's wording read per angle).
+
+    Also the fraction per angle (expectation 99.73 % each), rms(z) per angle (1), the mean chi2 (3, the
+    attitude NEES). Fractions and rms are None when no point was solved."""
+    z, c2 = np.asarray(z, float).reshape(-1, 3), np.asarray(chi2_att, float).ravel()
+    thr = chi2_3sigma(3)
+    out: dict[str, Any] = {
+        "chi2_att_3sigma": thr, "expected_fraction_in_3sigma_ellipsoid": P_3SIGMA,
+        "expected_fraction_all_angles_within_3sigma": P_3SIGMA**3,
+        "expected_fraction_within_3sigma_per_angle": P_3SIGMA}
+    n = len(z)
+    all_in, inside = np.all(np.abs(z) <= 3, axis=1), c2 <= thr
+    out.update(
+        fraction_in_3sigma_ellipsoid=float(inside.mean()) if n else None,
+        n_outside_3sigma_ellipsoid=int(n - inside.sum()),
+        mean_chi2_att=float(c2.mean()) if n else None,
+        fraction_all_angles_within_3sigma=float(all_in.mean()) if n else None,
+        n_outside_all_angles_3sigma=int(n - all_in.sum()),
+        fraction_within_3sigma_per_angle=np.mean(np.abs(z) <= 3, axis=0).tolist() if n else None,
+        rms_over_sigma_per_angle=np.sqrt(np.mean(z**2, axis=0)).tolist() if n else None)
     return out
 
 
@@ -540,8 +581,12 @@ def summary_lines(result: PoseResult) -> list[str]:
               f"{', '.join(map(str, result.doc['beacons']))}")]
     if s["n_solved"]:
         lines.append("angle error rms roll/pitch/yaw " + "/".join(f"{t[f'{a} error']['rms']:.3g}" for a in ANGLES)
-                     + " deg, max " + "/".join(f"{t[f'{a} error']['max_abs']:.3g}" for a in ANGLES)
-                     + f" deg; within 3 sigma (all angles): {100 * s['fraction_within_3sigma']:.1f} %")
+                     + " deg, max " + "/".join(f"{t[f'{a} error']['max_abs']:.3g}" for a in ANGLES) + " deg")
+        lines.append(f"within 3 sigma of its own covariance: {100 * s['fraction_in_3sigma_ellipsoid']:.1f} % inside "
+                     f"the 3-sigma ellipsoid (chi2 3 dof <= {s['chi2_att_3sigma']:.2f}; Gaussian expectation "
+                     f"{100 * s['expected_fraction_in_3sigma_ellipsoid']:.2f} %), "
+                     f"{100 * s['fraction_all_angles_within_3sigma']:.1f} % with all three angles within 3 sigma "
+                     f"each (expectation >= {100 * s['expected_fraction_all_angles_within_3sigma']:.2f} %)")
         nm = s.get("noise_model") or {}
         if nm.get("sigma_m_range"):
             lo, hi = nm["sigma_m_range"]
