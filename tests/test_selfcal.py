@@ -231,3 +231,41 @@ def test_estimates_are_honest_over_seeds_with_the_virtual_lab_sensor(kind):
     assert np.abs(zs).max() < 4.0
     zu = np.concatenate(z_unseen)  # survey minus truth over the survey sigma: the prior's own spread
     assert abs(zu.mean()) < 0.5 and 0.6 < zu.std() < 1.4 and np.abs(zu).max() < 4.5, (zu.mean(), zu.std())
+
+
+def test_residual_field_recovers_a_known_white_level_and_field():
+    """White noise plus fields drawn (Cholesky, numpy) from a Gaussian covariance of known length, left by an
+    order-6 calibration (which absorbs ~10 % of a field this fine): over six draws (twelve component fields)
+    the fit splits them, and the sandwich's pair sum on a subset stands for the full one."""
+    import visnav_lab.selfcal.residual_field as rf
+    from visnav_lab.selfcal.projection import Projector
+
+    rng = np.random.default_rng(7)
+    n, white, field, ell, order = 1600, 1.0, 2.0, 0.05, 6
+    u, v = rng.uniform(-1, 1, (2, n))
+    d = np.hypot(u[:, None] - u[None], v[:, None] - v[None])
+    chol = np.linalg.cholesky(field**2 * np.exp(-d**2 / (2 * ell**2)) + 1e-9 * np.eye(n))
+    proj = Projector.build(u, v, order)
+    fits = []
+    for _ in range(6):
+        res = proj.residual(chol @ rng.standard_normal((n, 2)) + white * rng.standard_normal((n, 2)))
+        fits.append(rf.fit_residual_field(res, u, v, np.ones(n), order))
+        assert np.all(fits[-1].coef >= 0) and np.all(fits[-1].nugget >= 0)
+    nug = np.mean([f.nugget[0] for f in fits])
+    var = np.mean([f.field_variance for f in fits])
+    corr = np.mean([[f.k(np.array([ell]), c)[0] / f.field_variance[c] for c in (0, 1)] for f in fits])
+    print(f"white rms {np.sqrt(nug):.3f}, field rms {np.sqrt(var):.3f}, correlation at ell {corr:.3f} "
+          f"(drawn: {white}, {field}, {np.exp(-0.5):.3f})")
+    assert abs(np.sqrt(nug) - white) < 0.15 * white  # 0.97-1.09 over five seeds of this test
+    assert abs(np.sqrt(var) - field) < 0.1 * field  # 1.84-1.95 (the calibration absorbs some)
+    assert abs(corr - np.exp(-0.5)) < 0.15 * np.exp(-0.5)
+    j = np.column_stack([np.repeat(u, 2), np.repeat(v, 2) ** 2, np.tile([1.0, -1.0], n)])
+    exact = rf.sandwich_middle(fits[0], j, u, v, np.ones(n))
+    assert np.all(np.linalg.eigvalsh(exact) > 0)
+    old = rf.PAIR_POINTS
+    try:
+        rf.PAIR_POINTS = 800
+        half = rf.sandwich_middle(fits[0], j, u, v, np.ones(n))
+    finally:
+        rf.PAIR_POINTS = old
+    assert np.allclose(np.diag(half), np.diag(exact), rtol=0.2)

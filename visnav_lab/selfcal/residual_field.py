@@ -24,7 +24,9 @@ component's kernel weights are scaled so that nugget + k_c(0) = s_c^2.
 With the estimator's gain G (the information of the white-noise model, prior included, in prior-sigma
 units) the error of the solved directions has covariance G (J^T K J / s^2 + I) G (``sandwich_middle`` gives
 J^T K J); with K = s^2 I it is G, the white-noise covariance.  Pairs farther apart than four of the longest
-length scales are taken as uncorrelated (the kernels are below e^-8 there).
+length scales are taken as uncorrelated (the kernels are below e^-8 there); on a session of more than
+PAIR_POINTS points the pairs of a fixed random PAIR_POINTS of them are summed (the fit's binned covariance
+is a ratio, unchanged in expectation; J^T K J's pair sum rescaled by n(n-1) / (m(m-1)), unbiased).
 """
 
 from __future__ import annotations
@@ -41,7 +43,8 @@ from visnav_lab.calib.basis import n_coeffs
 
 N_SCALES = 6
 REACH = 4.0  # in units of the longest length scale
-BLOCK = 512  # rows of the pair distances held at once
+BLOCK_ENTRIES = 2_000_000  # pair distances held at once
+PAIR_POINTS = 5000  # pairs are summed over at most this many points (a fixed random subset, sums rescaled)
 
 
 @dataclass(frozen=True)
@@ -74,11 +77,19 @@ def _kernels(h: NDArray, scales: NDArray) -> NDArray[np.float64]:
     return np.stack([e, (1 - q) * e], axis=-1).reshape(q.shape[:-1] + (2 * len(scales),))
 
 
+def _pair_subset(n: int) -> NDArray[np.int64]:
+    """The points whose pairs are summed: all of them, or a fixed random PAIR_POINTS of a large session."""
+    if n <= PAIR_POINTS:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(0).permutation(n)[:PAIR_POINTS])
+
+
 def _blocks(u: NDArray, v: NDArray, reach: float) -> Iterator[tuple[slice, NDArray, NDArray]]:
-    """(rows, distances to every point, in-reach mask without the point itself), BLOCK rows at a time."""
+    """(rows, distances to every point, in-reach mask without the point itself), a block of rows at a time."""
     n = len(u)
-    for lo in range(0, n, BLOCK):
-        rows = slice(lo, min(lo + BLOCK, n))
+    step = max(16, BLOCK_ENTRIES // max(n, 1))
+    for lo in range(0, n, step):
+        rows = slice(lo, min(lo + step, n))
         d = np.hypot(u[rows, None] - u[None], v[rows, None] - v[None])
         near = d < reach
         near[np.arange(rows.stop - rows.start), np.arange(rows.start, rows.stop)] = False
@@ -97,6 +108,8 @@ def fit_residual_field(residual: NDArray, u: NDArray, v: NDArray, sqrt_w: NDArra
     scales = np.geomspace(spacing, longest, N_SCALES) if longest > spacing else np.array([longest])
     reach = REACH * scales[-1]
     nb = int(np.ceil(reach / spacing))
+    sub = _pair_subset(n)
+    u, v, rho, sqrt_w = u[sub], v[sub], rho[sub], sqrt_w[sub]
     w = sqrt_w**2
     num = np.zeros((2, nb))
     den = np.zeros(nb)
@@ -136,11 +149,18 @@ def sandwich_middle(field: ResidualField, j: NDArray, u: NDArray, v: NDArray, sq
         jc = j[c::2]
         diag = field.nugget[c] + w * field.field_variance[c]
         out += (jc * diag[:, None]).T @ jc
-    for rows, d, near in _blocks(u, v, field.reach):
+    sub = _pair_subset(n)
+    m = len(sub)
+    pairs = np.zeros((p, p))
+    js = [j[c::2][sub] for c in range(2)]
+    for rows, d, near in _blocks(u[sub], v[sub], field.reach):
         kern = _kernels(d[near], field.scales) @ field.coef.T  # (pairs, 2)
-        sw = np.outer(sqrt_w[rows], sqrt_w)[near]
+        sw = np.outer(sqrt_w[sub][rows], sqrt_w[sub])[near]
         for c in range(2):
             kk = np.zeros(d.shape)
             kk[near] = kern[:, c] * sw
-            out += j[c::2][rows].T @ (kk @ j[c::2])
-    return 0.5 * (out + out.T) if n else out
+            pairs += js[c][rows].T @ (kk @ js[c])
+    if m < n:  # the subset's pairs stand for all of them: each pair was kept with chance m(m-1) / (n(n-1))
+        pairs *= n * (n - 1) / (m * (m - 1))
+    out += pairs
+    return 0.5 * (out + out.T)
