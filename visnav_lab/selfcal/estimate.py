@@ -213,8 +213,9 @@ def _auto_order(points: dict[str, NDArray], space: RigSpace, beacon: NDArray) ->
     data = CalibrationData(sub["vx"], sub["vy"], sub["sum"], gx, gy, front, point_variance(sub))
     n = int(front.sum())
     hi = max(1, max(k for k in range(AUTO_MAX_ORDER + 1) if n_coeffs(k) <= max(n // 2, 1)))
-    # weights="none": the core's default became "light" (6e2bd6e), and with "light" or "samples" its auto order
-    # came out 1 on 6 of 10 of tests/test_selfcal.py's sessions (400 points on a 5-deg grid; 14-17 with "none")
+    # weights="none": the order the z-scores of tests/test_selfcal.py were measured at (14-17 on its 400-point
+    # 5-deg sessions).  The core's default "light" picked order 1 on 6 of 10 of them until b858978 (light model
+    # extrapolated below its dimmest point); since then 13-16, not re-measured here
     return fit_calibration(data, float(space.nominal[6]), FitOptions(orders=(1, hi), weights="none")).chosen_order
 
 
