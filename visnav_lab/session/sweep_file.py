@@ -51,6 +51,7 @@ from typing import Any, Mapping
 
 import h5py
 import numpy as np
+from h5py import h5s
 
 from visnav_lab.errors import VisnavError
 from visnav_lab.files import atomic_write, ensure_free_space, free_bytes, is_disk_full, sha256_text
@@ -472,6 +473,19 @@ def copy_session(old: Session, dst: Path, rig: Rig, plan: Plan, devices: dict[st
             extra_attrs=keep)
 
 
+def _value(row: PointRow | Mapping[str, Any], name: str, default: Any) -> Any:
+    """A row's ``name`` (a PointRow's field or a mapping's key; ``default`` when a mapping has none)."""
+    return getattr(row, name) if isinstance(row, PointRow) else row.get(name, default)
+
+
+def _file_space(extent: tuple[int, ...], n: int, m: int) -> Any:
+    """The dataspace of a dataset grown to ``extent`` with rows ``n .. n+m`` selected (every column
+    of a point has the same extent: one space serves them all)."""
+    space = h5s.create_simple(extent, (h5s.UNLIMITED,) + extent[1:])
+    space.select_hyperslab((n,) + (0,) * (len(extent) - 1), (m,) + extent[1:])
+    return space
+
+
 class SweepFile:
     """Append-only writer of one sweep's session file."""
 
@@ -489,6 +503,12 @@ class SweepFile:
         self._points = {name: self._f["points"][name] for name in ALL_COLUMNS}
         self._events = {name: self._f["events"][name] for name in ("t", "plan_index", "kind", "message")}
         self._samples = {name: self._f["samples"][name] for name in SAMPLE_COLUMNS} if "samples" in self._f else {}
+        # The append's fast path (h5py's low-level calls the high-level ``resize`` + slice write make):
+        # each column's dataset id and default, each sample column's (index, id, samples per point).
+        self._point_ids = [(name, ds.id, ALL_COLUMNS[name].default) for name, ds in self._points.items()]
+        self._sample_ids = [(j, self._samples[name].id, self._samples[name].shape[1])
+                            for j, name in enumerate(SAMPLE_COLUMNS) if name in self._samples]
+        self._memory_spaces: dict[tuple[int, ...], Any] = {}
         self.n_points = min(ds.shape[0] for ds in self._points.values())
         self.n_events = min(ds.shape[0] for ds in self._events.values())
         self.disk_full = False
@@ -652,29 +672,31 @@ class SweepFile:
 
     def append_point(self, rows: PointRow | Mapping[str, Any] | list[PointRow] | list[Mapping[str, Any]]) -> None:
         """Append one point (one row per beacon read) to every column and flush:
-        after this returns, the point is safe.  DiskFull (nothing written) when it would not fit."""
+        after this returns, the point is safe.  DiskFull (nothing written) when it would not fit.
+
+        Each dataset is grown and written with the two HDF5 calls h5py's ``ds.resize(...)`` and
+        ``ds[n:] = ...`` end in (``H5Dset_extent``, ``H5Dwrite``), in the same order, without the
+        high-level selection machinery around them (about a quarter of the time): the file's
+        datasets, shapes and contents after each point are the same (tests/test_session_append.py)."""
         rows = [rows] if isinstance(rows, (Mapping, PointRow)) else rows
-        rows = [r.as_dict() if isinstance(r, PointRow) else r for r in rows]
         n, m = self.n_points, len(rows)
-        k = int(rows[0].get("plan_index", -1)) if rows else -1
+        k = int(_value(rows[0], "plan_index", -1)) if rows else -1
         if self.disk_full or not self._room(self._point_bytes(m)):
             self.disk_full = True
             raise DiskFull(self.path, k)
+        values = np.array([[float(_value(r, name, default)) for r in rows] for name, _, default in self._point_ids],
+                          dtype=np.float64).reshape(len(self._point_ids), m)
+        blocks = [self._sample_block(rows, j, spp) for j, _, spp in self._sample_ids]
 
         def write() -> None:
-            for j, name in enumerate(SAMPLE_COLUMNS):  # before the points: a row counts once its columns are in
-                if name in self._samples:
-                    ds = self._samples[name]
-                    block = np.full((m, ds.shape[1]), np.nan)
-                    for i, r in enumerate(rows):
-                        vals = [smp[j] for smp in r.get("samples", ())][: ds.shape[1]]
-                        block[i, : len(vals)] = vals
-                    ds.resize((n + m, ds.shape[1]))
-                    ds[n:] = block
-            for name, ds in self._points.items():
-                default = ALL_COLUMNS[name].default
-                ds.resize((n + m,))
-                ds[n:] = [float(r.get(name, default)) for r in rows]
+            if m:
+                for (_, dsid, spp), block in zip(self._sample_ids, blocks):  # before the points: a row counts once its columns are in
+                    dsid.set_extent((n + m, spp))
+                    dsid.write(self._memory_space((m, spp)), _file_space((n + m, spp), n, m), block)
+                fspace, mspace = _file_space((n + m,), n, m), self._memory_space((m,))
+                for (_, dsid, _), column in zip(self._point_ids, values):
+                    dsid.set_extent((n + m,))
+                    dsid.write(mspace, fspace, column)
             self._f.flush()
 
         def undo() -> None:
@@ -683,6 +705,22 @@ class SweepFile:
 
         self._write(write, k, undo)
         self.n_points = n + m
+
+    def _memory_space(self, shape: tuple[int, ...]) -> Any:
+        """The in-memory dataspace of a block of ``shape`` (made once per shape)."""
+        space = self._memory_spaces.get(shape)
+        if space is None:
+            space = self._memory_spaces[shape] = h5s.create_simple(shape)
+        return space
+
+    @staticmethod
+    def _sample_block(rows: list[Any], j: int, spp: int) -> np.ndarray:
+        """Sample column ``j`` of each row, rows x samples per point, NaN-padded (extra samples dropped)."""
+        block = np.full((len(rows), spp), np.nan)
+        for i, r in enumerate(rows):
+            vals = [smp[j] for smp in _value(r, "samples", ())][:spp]
+            block[i, : len(vals)] = vals
+        return block
 
     def log(self, kind: str, message: str, plan_index: int = -1) -> bool:
         """Append an event (retry, fault, pause, resume, abort ...) and flush.  On a full disk the
