@@ -207,7 +207,8 @@ class Transport:
                 self.log.info("%s: write failed (%s); reconnecting", self.label, exc)
                 self.reconnect()
                 continue
-            self.log.debug("%s > %s", self.label, show(data))
+            if self.log.isEnabledFor(logging.DEBUG):  # show() is a per-byte loop: only when it is logged
+                self.log.debug("%s > %s", self.label, show(data))
             return
 
     # -- reading -----------------------------------------------------------
@@ -242,7 +243,8 @@ class Transport:
             self._fill(n - len(self._buf), command)
         out = bytes(self._buf[:n])
         del self._buf[:n]
-        self.log.debug("%s < %s", self.label, show(out))
+        if self.log.isEnabledFor(logging.DEBUG):
+            self.log.debug("%s < %s", self.label, show(out))
         return out
 
     def read_until(self, terminator: bytes, timeout_s: float | None = None, *, command: str = "",
@@ -256,7 +258,8 @@ class Transport:
                 end = i + len(terminator)
                 out = bytes(self._buf[:end])
                 del self._buf[:end]
-                self.log.debug("%s < %s", self.label, show(out))
+                if self.log.isEnabledFor(logging.DEBUG):
+                    self.log.debug("%s < %s", self.label, show(out))
                 return out
             if len(self._buf) > max_bytes:
                 junk = bytes(self._buf[:64])
@@ -288,7 +291,7 @@ class Transport:
             self.reconnect()
         out = bytes(self._buf)
         self._buf.clear()
-        if out:
+        if out and self.log.isEnabledFor(logging.DEBUG):
             self.log.debug("%s < %s", self.label, show(out))
         return out
 

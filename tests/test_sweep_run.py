@@ -542,3 +542,41 @@ def test_a_three_beacon_visnav_sweep_survives_garbled_lines_lost_bytes_and_a_res
     assert np.all(p["n_samples"] == 4)
     link = " ".join(m for k, m in zip(kinds(s), messages(s)) if k == "link")
     assert "psd driver recovered on its own" in link and "settings re-applied after a reset" in link
+
+
+def test_the_drivers_debug_log_shows_every_frames_bytes_and_costs_nothing_when_off(caplog, monkeypatch):
+    """drivers.transport formats bytes (``show``, a per-byte loop) only when its debug log is on:
+    on, every write and each read path (exact, until, available) is a line with the bytes; off,
+    ``show`` is never called."""
+    import logging
+
+    import drivers.transport as transport
+
+    calls = []
+    real_show = transport.show
+    monkeypatch.setattr(transport, "show", lambda data: calls.append(data) or real_show(data))
+
+    def dialogue() -> None:
+        with transport.Transport("loop://", transport.LineSettings(timeout_s=0.3), name="psd") as t:
+            t.write(b"\x02\x00\xff" + b"1TP?\r\n" + b"xyz")
+            assert t.read_exact(3) == b"\x02\x00\xff"
+            assert t.read_until(b"\r\n") == b"1TP?\r\n"
+            deadline = time.monotonic() + 2
+            got = b""
+            while got != b"xyz" and time.monotonic() < deadline:
+                got += t.read_available()
+            assert got == b"xyz"
+
+    caplog.set_level(logging.INFO, logger="drivers.transport")
+    dialogue()
+    assert calls == [] and not any(" > " in r.getMessage() or " < " in r.getMessage() for r in caplog.records)
+
+    caplog.clear()
+    caplog.set_level(logging.DEBUG, logger="drivers.transport")
+    dialogue()
+    lines = [r.getMessage() for r in caplog.records]
+    assert "psd at loop:// > hex 02 00 ff 31 54 50 3f 0d 0a 78 79 7a" in lines
+    assert "psd at loop:// < hex 02 00 ff" in lines
+    assert "psd at loop:// < 1TP?\\r\\n" in lines
+    assert sum(line.startswith("psd at loop:// < ") for line in lines) >= 3 and "xyz" in "".join(lines)
+    assert len(calls) >= 4
