@@ -36,7 +36,8 @@ def _point(plan, k: int, rng: np.random.Generator) -> list:
                     sum_std=0.03, n_samples=max(n_smp, 1), roll_meas_deg=0.1, pitch_meas_deg=-0.1, t_start=1.0 + k,
                     t_end=2.0 + k, settle_s=0.2, low_signal=k % 3 == 0, saturated=k % 5 == 0, attempts=1 + k % 2,
                     samples=samples)
-    sparse = {"plan_index": k, "grid_index": full.grid_index, "beacon": 1, "roll_deg": full.roll_deg, "pitch_deg": full.pitch_deg, "yaw_deg": full.yaw_deg,
+    sparse = {"plan_index": k, "grid_index": full.grid_index, "beacon": 1, "roll_deg": full.roll_deg,
+              "pitch_deg": full.pitch_deg, "yaw_deg": full.yaw_deg,
               "vx": -full.vx, "vy": -full.vy, "sum": full.sum / 2, "samples": samples[::-1]}
     return [full, sparse]
 

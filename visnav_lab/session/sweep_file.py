@@ -689,8 +689,8 @@ class SweepFile:
         blocks = [self._sample_block(rows, j, spp) for j, _, spp in self._sample_ids]
 
         def write() -> None:
-            if m:
-                for (_, dsid, spp), block in zip(self._sample_ids, blocks):  # before the points: a row counts once its columns are in
+            if m:  # the samples before the points: a row counts once its columns are in
+                for (_, dsid, spp), block in zip(self._sample_ids, blocks):
                     dsid.set_extent((n + m, spp))
                     dsid.write(self._memory_space((m, spp)), _file_space((n + m, spp), n, m), block)
                 fspace, mspace = _file_space((n + m,), n, m), self._memory_space((m,))
