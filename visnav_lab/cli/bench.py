@@ -41,6 +41,7 @@ SUITES = {
     "sequencer_overhead": "visnav_lab.bench_sweep:bench_sequencer_overhead",
     "visnav_sweep_overhead": "visnav_lab.bench_sweep:bench_visnav_overhead",
     "sweep_order": "visnav_lab.bench_sweep:bench_order",
+    "session_append": "visnav_lab.bench_session:append_benchmark",
     "gui_redraw": "visnav_lab.gui.bench:redraw_rate",
     "pose_vs_pnp": "visnav_lab.bench_nav:bench_pose",
     "separation": "visnav_lab.bench_nav_models:bench_separation",
