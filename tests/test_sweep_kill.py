@@ -9,8 +9,8 @@ start-up (a seeded fraction of the previous run's time to its first point: impor
 copy of the file, the open), before the run's first point; one that the load let reach a point is
 repeated with half the delay.  A run that aborts on its own because a loaded machine made the
 virtual lab miss its 0.1 s reply timeout (``DeviceTimeout``, exit 3) is checked like a kill and
-the kill is made again (at most MAX_ABORTS times).  VISNAV_KILL_STRESS=N runs N kills instead of 6 (N > 10 on a finer
-grid, so the sweep outlasts the kills; e.g. VISNAV_KILL_STRESS=30 for a stress run).
+the kill is made again (at most MAX_ABORTS times).  VISNAV_KILL_STRESS=N runs N kills instead of
+6 (N > 10 on a finer grid, so the sweep outlasts the kills; e.g. VISNAV_KILL_STRESS=30).
 """
 
 import os
