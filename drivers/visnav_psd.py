@@ -345,18 +345,26 @@ class VisnavPsd(Instrument):
         self.streaming = True
 
     def stop(self) -> None:
-        """Stop streaming; samples that arrived before the reply stay queued."""
-        self.command("STOP")
-        self.streaming = False
+        """Stop streaming; samples that arrived before the reply stay queued.
+
+        If ``STOP`` fails (unanswered: DeviceTimeout, raised) the device may still stream; the driver
+        then counts itself not streaming, so the next ``start`` sends START and drops every sample
+        decoded before its reply, rather than reading on from a stream that ran meanwhile.
+        """
+        try:
+            self.command("STOP")
+        finally:
+            self.streaming = False
 
     @contextlib.contextmanager
     def stream(self) -> Iterator[None]:
         """Keep the stream running over a block of reads: one START and one STOP for all of them
         instead of one pair per ``read`` (nothing is started if the stream already runs).
 
-        On an error inside the block the stream is still stopped if the device answers; if it does
-        not, the driver forgets it was streaming, so the next ``start`` begins a fresh stream (samples
-        before its START reply are dropped).
+        The stream is stopped at the block's end, normal or by an error.  If STOP goes unanswered
+        the driver forgets it was streaming either way (``stop``), so the next ``stream`` or ``read``
+        begins a fresh stream (samples before its START reply are dropped).  After a normal end the
+        STOP's DeviceTimeout propagates; after an error the block's own exception does.
         """
         if self.streaming:
             yield
@@ -365,10 +373,8 @@ class VisnavPsd(Instrument):
         try:
             yield
         except BaseException:
-            try:
+            with contextlib.suppress(DriverError):
                 self.stop()
-            except DriverError:
-                self.streaming = False
             raise
         self.stop()
 

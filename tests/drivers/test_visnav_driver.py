@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import time
+
 import pytest
 
 from drivers.emulators.server import DeviceServer
 from drivers.emulators.visnav import VisnavEmulator
-from drivers.errors import DeviceErrorReply
+from drivers.errors import DeviceErrorReply, DeviceTimeout
 from drivers.psd_signals import Spot, fixed_light
 from drivers.visnav_frames import Sample, encode_sample
 from drivers.visnav_psd import VisnavPsd
@@ -191,3 +193,40 @@ def test_samples_before_the_start_reply_are_never_read():
         drv.stop()
     assert min(s.t_s for s in ss) >= 0.29  # every sample read was taken after this START
     assert [s.seq for s in ss] == list(range(ss[0].seq, ss[0].seq + 10))
+
+
+class LosesStop(Recorder):
+    """While ``deaf``, STOP lines are lost on the way: the device streams on, the STOP goes unanswered."""
+
+    deaf = False
+
+    def receive(self, data: bytes, now: float) -> bytes:
+        if self.deaf and b"STOP" in data:
+            self.rx += data
+            return b""
+        return super().receive(data, now)
+
+
+@pytest.mark.parametrize("where", ["normal end", "error in block"])
+def test_an_unanswered_stop_leaves_the_driver_not_streaming_and_the_next_block_fresh(where):
+    """Both ends of a ``stream()`` block: a lost STOP must not let the next block read on from the
+    stream that kept running (stale samples from during the next move) nor skip its START."""
+    rec = LosesStop(VisnavEmulator(fixed_light(SPOTS)))
+    with DeviceServer(rec) as srv, VisnavPsd(srv.url, retries=1) as drv:
+        with pytest.raises(DeviceTimeout if where == "normal end" else RuntimeError):
+            with drv.stream():
+                last = max(s.t_s for s in drv.read_samples(3, beacon=0))
+                rec.deaf = True
+                if where == "error in block":
+                    raise RuntimeError("an abort inside the point")
+        assert not drv.streaming and rec.device.streaming  # the device streams on; the driver knows it not
+        rec.deaf = False
+        time.sleep(0.5)  # the next move: the stream keeps running
+        starts, stops = rec.rx.count(b"START"), rec.rx.count(b"STOP")
+        with drv.stream():
+            ss = drv.read_samples(5, beacon=0)
+        assert rec.rx.count(b"START") == starts + 1 and rec.rx.count(b"STOP") == stops + 1
+        assert not drv.streaming and not rec.device.streaming
+    # between the last sample read and the new START: two unanswered STOPs (2 x 0.5 s) and the move
+    assert min(s.t_s for s in ss) >= last + 1.4
+    assert [s.seq for s in ss] == list(range(ss[0].seq, ss[0].seq + 5))
