@@ -6,6 +6,11 @@ reply bytes; the server owns the link, calls ``device.poll`` every
 both ways.  Like real hardware it never blocks on output: what the host does
 not read is dropped once a small buffer is full.  Devices are given the
 wall-clock ``time.monotonic()``; each device scales it with its own SimClock.
+
+``poll_interval_s`` (default 10 ms) bounds only unsolicited output: replies go out as soon as the
+host's bytes arrive (``select`` wakes on them), streamed output leaves in batches of up to one
+interval.  A shorter interval (1 ms: 1000 wake-ups/s per server) starves the client's own thread of
+the GIL on a loaded machine, so replies miss their timeouts.
 """
 
 from __future__ import annotations
@@ -233,7 +238,7 @@ class DeviceServer:
     """One device served on a pty (default) or a TCP port in a background thread."""
 
     def __init__(self, device: EmulatedDevice, *, faults: FaultPlan | None = None, tcp: bool = False,
-                 host: str = "127.0.0.1", port: int = 0, poll_interval_s: float = 0.001,
+                 host: str = "127.0.0.1", port: int = 0, poll_interval_s: float = 0.01,
                  link_path: str | None = None, name: str = "") -> None:
         self.device = device
         self.faults = faults

@@ -58,8 +58,11 @@ def parse_estimators(text: str) -> tuple[str, ...]:
     return names
 
 
-MEKF_SEL12 = np.r_[0:6, 9:15]
-"""The MEKF covariance's rows of [dphi, dw, dp, dv] (its 15 states less alpha, 6:9)."""
+def mekf_sel12() -> np.ndarray:
+    """The MEKF covariance's rows of [dphi, dw, dp, dv]: its state slices ATT, RATE, POS, VEL (ALPHA left out)."""
+    from visnav_lab.nav import mekf
+
+    return np.concatenate([np.arange(mekf.N_STATE)[s] for s in (mekf.ATT, mekf.RATE, mekf.POS, mekf.VEL)])
 
 
 def _mekf_errors(result: Any, truth_idx: np.ndarray, truth: Any, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -72,7 +75,8 @@ def _mekf_errors(result: Any, truth_idx: np.ndarray, truth: Any, mask: np.ndarra
     dphi = quat_to_rotvec(quat_mul(truth.q[k], quat_conj(est.q[mask])))
     err = np.concatenate([dphi, truth.w_radps[k] - est.w_radps[mask], truth.p_m[k] - est.p_m[mask],
                           truth.v_mps[k] - est.v_mps[mask]], axis=-1)
-    return err, result.P[mask][:, MEKF_SEL12][:, :, MEKF_SEL12]
+    sel = mekf_sel12()
+    return err, result.P[mask][:, sel][:, :, sel]
 
 
 def _nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:
