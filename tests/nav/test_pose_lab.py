@@ -43,6 +43,56 @@ def _binom_miss_limit(n: int, p_inside: float, quantile: float = 0.999) -> int:
     return int(binom.ppf(quantile, n, 1.0 - p_inside))
 
 
+def _mean_chi2_interval(n: int, dof: int = 3, p: float = 0.999) -> tuple[float, float]:
+    """Two-sided ``p`` interval of the mean of n independent chi2(dof) values (n * mean ~ chi2(dof * n)):
+    where the mean chi2_att of n points falls under an honest covariance."""
+    from scipy.stats import chi2
+
+    lo, hi = chi2.ppf([(1 - p) / 2, (1 + p) / 2], dof * n) / n
+    return float(lo), float(hi)
+
+
+def _chi2_att(rows: list[dict]) -> np.ndarray:
+    return np.array([float(r["chi2_att"]) for r in rows if r["status"] == "ok"])
+
+
+def test_the_mean_chi2_catches_a_covariance_the_ellipsoid_fraction_lets_pass():
+    """161 points of simulated errors against their own correlated 3x3 covariances, and the same errors
+    against 0.7 x that covariance (sigma 0.84x): mean chi2 3/0.7 = 4.29. The ellipsoid check (>= 99 % within
+    14.16) lets about 18 % of such sets pass; the mean chi2's 99.9 % interval about 1 %, an honest set 0.1 %."""
+    from scipy.stats import binom, chi2
+
+    n, trials = 161, 400
+    lo, hi = _mean_chi2_interval(n)
+    assert lo < 3 < hi < 3 / 0.7
+    rng = np.random.default_rng(20261215)
+    A = rng.normal(size=(trials, n, 3, 3))
+    P = A @ np.swapaxes(A, -1, -2) + 0.05 * np.eye(3)
+    e = np.einsum("tkij,tkj->tki", np.linalg.cholesky(P), rng.normal(size=(trials, n, 3)))
+    c2 = np.einsum("tki,tki->tk", e, np.linalg.solve(P, e[..., None])[..., 0])
+    c2_small = np.einsum("tki,tki->tk", e, np.linalg.solve(0.7 * P, e[..., None])[..., 0])
+    assert np.allclose(c2_small, c2 / 0.7)
+
+    def mean_ok(c):
+        return (lo <= c.mean(axis=1)) & (c.mean(axis=1) <= hi)
+
+    ellipsoid_ok = np.mean(c2_small <= chi2.ppf(0.9973, 3), axis=1) >= 0.99
+    assert np.sum(~mean_ok(c2)) <= binom.ppf(0.999, trials, 0.001)  # honest: 0.1 % outside
+    assert np.sum(mean_ok(c2_small)) <= binom.ppf(0.999, trials, 0.0107)  # 0.7x: 1.07 % inside
+    assert np.sum(ellipsoid_ok) >= binom.ppf(0.001, trials, 0.18)  # the old check alone: ~18 % pass
+
+
+def test_the_mean_chi2_of_the_attitude_is_that_of_an_honest_covariance(pose_run):
+    """The mean chi2_att over the solved points lies within the 99.9 % interval of its sampling distribution
+    under an honest covariance (161 points: [2.41, 3.68]; a covariance 0.7x too small gives 4.29, 1.4x too
+    large 2.14): catches what the 3-sigma ellipsoid fraction lets pass."""
+    _, out = pose_run
+    c2 = _chi2_att(list(csv.DictReader((out / "pose.csv").read_text().splitlines())))
+    lo, hi = _mean_chi2_interval(len(c2))
+    assert len(c2) >= 150 and lo <= c2.mean() <= hi, (c2.mean(), lo, hi)
+    assert not lo <= c2.mean() / 0.7 <= hi  # the same points against a covariance 0.7x as large would fail
+
+
 def test_pose_recovers_the_gimbal_angles_within_its_own_3_sigma(pose_run):
     """The issue's check: >= 99 % of points within 3 sigma of their own covariance, read for a 3x3 covariance as
     the 3-sigma ellipsoid (chi2, 3 dof, <= 14.16: expectation 99.73 %); the per-angle box (all three angles
