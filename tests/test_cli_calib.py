@@ -344,9 +344,15 @@ def test_a_forced_order_is_said_plainly_in_the_terminal_the_report_and_the_file(
     out = tmp_path / "forced"
     assert main(["fit", str(SESSION), "--out", str(out), "--orders", "1:12", "--order", "2", "--quiet"]) == 0
     text = capsys.readouterr().out
-    assert "warning: order 2: CV RMS" in text and "NOT USABLE AS ASKED" in text and "use --order auto" in text
+    line = next(t for t in text.splitlines() if t.startswith("warning: order 2:"))
+    # the decision leads (issue 12 review, item 3): the advice before the detail
+    assert line.startswith("warning: order 2: NOT USABLE AS ASKED - ") and "use --order auto" in line
+    assert line.index("use --order auto") < line.index("Detail: CV RMS")
     html = (out / "report.html").read_text(encoding="utf-8")
-    assert "NOT USABLE AS ASKED" in html and 'id="remedy"' in html
+    summary = html[html.index("<h2>Summary</h2>"):]
+    # the decision is the summary's first line, above its list (not inside a bullet)
+    assert summary.index('<p id="verdict" class="warning"') < summary.index("<ul>")
+    assert "--order 2: NOT USABLE AS ASKED" in summary[:summary.index("<ul>")] and 'id="remedy"' in html
     with h5py.File(out / "calibration.h5") as f:
         remedy = json.loads(f.attrs["remedy"])
     assert remedy["forced_order"]["order"] == 2 and remedy["forced_order"]["usable"] is False
@@ -390,3 +396,45 @@ def test_fit_computes_the_order_report_once(coarse_session, tmp_path, monkeypatc
     with h5py.File(out / "calibration.h5") as f:
         stats = json.loads(f.attrs["statistics"])
     assert stats == json.loads((out / "order_report.json").read_text())
+
+
+def test_a_session_without_sample_variances_cannot_tell_and_records_the_weights_it_used(tmp_path, capsys):
+    """Issue 12 review, items 1-2: without vx_std/vy_std the noise is unknown, so a forced order's verdict
+    (a ratio of CV RMS values: paper_2deg's order 20 read 1.43x "usable", 2.33x true) says it CANNOT TELL
+    and is not ok; the default light weights fall back to none, and fit_options.json, calibration.h5 and the
+    report record "none" with the reason, with one warning line on stdout."""
+    from visnav_lab.cli.calib import describe_fit
+    from visnav_lab.calib.fit import FitOptions
+    from visnav_lab.tasks.fit import fit_session
+
+    src = ROOT / "fixtures/sessions/paper_2deg.csv"
+    with open(src, newline="") as f:
+        rows = list(csv.DictReader(f))
+    keep = [k for k in rows[0] if k not in ("vx_std", "vy_std", "n_samples")]
+    nostd = tmp_path / "nostd.csv"
+    with open(nostd, "w", newline="") as f:
+        w = csv.DictWriter(f, keep, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    assert main(["import", str(nostd), "--out", str(tmp_path / "nostd.h5")]) == 0
+    out = tmp_path / "fit"
+    result, _ = fit_session(tmp_path / "nostd.h5", out, FitOptions.for_orders((1, 14), order=8))
+    assert result.fit_weights is None and result.options.weights == "light"
+    for o in result.orders:  # no order, not even the best, is called usable without the noise
+        ok, text = result.order_verdict(o)
+        assert not ok and text.startswith(f"order {o}: CANNOT TELL WHETHER ORDER {o} IS USABLE - the session has "
+                                          "no sample variances") and "use --order auto" in text
+    lines = describe_fit(result, out)
+    warned = [t for t in lines if t.startswith("warning:")]
+    assert warned == ["warning: weights none: light asked; no sample variances (the fit is unweighted)",
+                      warned[1]] and warned[1].startswith("warning: order 8: CANNOT TELL WHETHER ORDER 8 IS USABLE")
+    opts = json.loads((out / "fit_options.json").read_text())
+    assert opts["weights"] == "none" and opts["weights_note"] == "light asked; no sample variances"
+    with h5py.File(out / "calibration.h5") as f:
+        assert f.attrs["weights"] == "none" and f.attrs["weights_note"] == "light asked; no sample variances"
+        assert json.loads(f.attrs["remedy"])["forced_order"]["usable"] is False
+    html = (out / "report.html").read_text(encoding="utf-8")
+    assert "weights: none (light asked; no sample variances; the fit is unweighted)" in html
+    assert "weights_note" in html  # the provenance's fit options too
+    banner = html[html.index("<h2>Summary</h2>"):html.index("<ul>", html.index("<h2>Summary</h2>"))]
+    assert '<p id="verdict" class="warning"' in banner and "CANNOT TELL WHETHER ORDER 8 IS USABLE" in banner

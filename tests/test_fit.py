@@ -210,6 +210,11 @@ def test_the_forced_order_verdict_agrees_with_the_true_between_node_ratio(case, 
         assert beyond and lo <= ratio <= hi and f"{ratio:.2f} x (one standard error over the folds: {lo:.2f}-{hi:.2f} x)" in text
         assert ok == (hi <= 2.0)
         assert ("NOT USABLE AS ASKED" in text) == (ratio > 2.0) and ("MAY NOT BE USABLE AS ASKED" in text) == (ratio <= 2.0 < hi)
+        # the decision leads, then the advice, then the detail (issue 12 review, item 3)
+        decision = ("NOT USABLE AS ASKED" if ratio > 2.0 else "MAY NOT BE USABLE AS ASKED" if hi > 2.0 else "usable")
+        assert text.startswith(f"order {o}: {decision} - {ratio:.2f} x (one standard error")
+        assert text.index("the best order's error beyond the noise") < text.index(". Detail: CV RMS")
+        assert ok or text.index(f"use --order auto or --order {best.order}") < text.index(". Detail:")
     if case == "golden_session_fit":
         assert truth_rms(res, 20, truth) > 2.2 * min(truth_rms(res, o, truth) for o in res.orders)
         ok, text = res.order_verdict(20)  # not called plainly usable

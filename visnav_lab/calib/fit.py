@@ -171,7 +171,13 @@ class FitResult:
     noise_m: float = math.nan  # measurement noise per axis in metres from the sample variances (weights.noise_rms_m)
     cv_train_points: float = math.nan  # mean training points per cross-validation fold (FitResult.error_estimate_m)
     fit_weights: NDArray[np.float64] | None = None  # the full fit's weights at the used points, mean 1 (None: unweighted)
+    weights_note: str = ""  # set when the asked weights fell back to none ("light asked; no sample variances")
     _domain: Domain | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def weights_used(self) -> str:
+        """The weights the fit used: ``options.weights``, or "none" when they fell back (``weights_note``)."""
+        return "none" if self.weights_note else self.options.weights
 
     def excess_m(self, s: OrderStats) -> float:
         """``s``'s CV RMS in excess of the measurement noise, sqrt(max(CV^2 - noise^2, 0)) (NaN: noise unknown):
@@ -224,39 +230,46 @@ class FitResult:
 
     def order_verdict(self, order: int | None = None) -> tuple[bool, str]:
         """Whether ``order``'s error is within ``USABLE_RATIO`` (2x) of the best order's, and the sentence that
-        says so plainly, what was compared and how sure it is.
+        says so: the decision first, then what was compared and how sure it is.
 
         A CV RMS contains the noise of the held-out points (~2.5 um on the paper grid) whatever the fit, so
         a ratio of CV RMS values calls truncation-limited orders usable; the verdict compares the full fit's
         error estimated from the CV RMS beyond the noise (``error_estimate_m``, the noise from the sample
         variances, ``noise_m``).  It is usable only when the whole range of one standard error over the
         folds is within 2x: a range reaching past 2x says plainly that the order may exceed it.  Without
-        sample variances the ratio of CV RMS values is used and the sentence says so."""
+        sample variances (or with every order at the noise) there is no error beyond the noise to compare:
+        the verdict says it CANNOT TELL and is not ok (a ratio of CV RMS values read 1.43x for
+        paper_2deg's order 20 without them, 2.33x true)."""
         s = self.stats_of(order)
         ratio, lo, hi, best, beyond = self.verdict_ratio(order)
         span = f"{ratio:.2f} x (one standard error over the folds: {lo:.2f}-{hi:.2f} x)"
-        if beyond:
-            e_s, e_b = self.error_estimate_m(s)[0], self.error_estimate_m(best)[0]
-            what = (f"{span} the best order's error estimated from the CV RMS beyond the measurement noise "
-                    f"(sqrt(CV^2 - noise^2) with the noise {self.noise_m * 1e6:.3g} um from the sample variances, "
-                    f"the fold fits' extra variance exchanged for the full fit's: {e_s * 1e6:.3g} um against "
-                    f"{e_b * 1e6:.3g} um at order {best.order}, CV RMS {best.cv_rms_m * 1e6:.3g} um)")
-        else:
-            why = "no sample variances" if not np.isfinite(self.noise_m) else "the best order is at the noise"
-            what = (f"{span} the best order's CV RMS ({best.order}: {best.cv_rms_m * 1e6:.3g} um), a ratio of "
-                    f"CV RMS values that include the measurement noise ({why}), so it understates the fit's own error")
+        advice = f"use --order auto or --order {best.order}"
         remedy = (f"roughness mu {s.roughness:.3g} chosen by cross-validation, {s.effective_dof:.0f} effective "
                   f"degrees of freedom of {s.n_coeffs}; without it {s.cv_rms_plain_m * 1e6:.3g} um"
                   if s.roughness > 0 else "no roughness penalty (cross-validation chose none)")
-        text = f"order {s.order}: CV RMS {s.cv_rms_m * 1e6:.3g} um, {what}; {remedy}"
-        advice = f"use --order auto or --order {best.order}"
+        if not beyond:
+            why = ("the session has no sample variances, so the measurement noise is unknown"
+                   if not np.isfinite(self.noise_m) else
+                   f"every order's CV RMS is within the measurement noise ({self.noise_m * 1e6:.3g} um)")
+            text = (f"order {s.order}: CANNOT TELL WHETHER ORDER {s.order} IS USABLE - {why}, and a ratio of "
+                    f"CV RMS values ({span} the best order's, order {best.order}) understates the fit's error; use "
+                    f"--order auto. Detail: CV RMS {s.cv_rms_m * 1e6:.3g} um against {best.cv_rms_m * 1e6:.3g} um "
+                    f"at order {best.order}; {remedy}")
+            return False, text
+        e_s, e_b = self.error_estimate_m(s)[0], self.error_estimate_m(best)[0]
         if ratio > USABLE_RATIO:
-            text += (f". NOT USABLE AS ASKED: the remedy does not bring order {s.order} within "
-                     f"{USABLE_RATIO:g} x the best order's held-out error; {advice}")
+            head = f"NOT USABLE AS ASKED - {span} the best order's error beyond the noise; {advice}"
         elif hi > USABLE_RATIO:
-            text += (f". MAY NOT BE USABLE AS ASKED: order {s.order}'s error may exceed {USABLE_RATIO:g} x the "
-                     f"best order's (the range reaches {hi:.2f} x); {advice}")
-        return bool(hi <= USABLE_RATIO), text
+            head = (f"MAY NOT BE USABLE AS ASKED - {span} the best order's error beyond the noise, and the "
+                    f"range reaches past {USABLE_RATIO:g} x; {advice}")
+        else:
+            head = f"usable - {span} the best order's error beyond the noise, within {USABLE_RATIO:g} x"
+        detail = (f"Detail: CV RMS {s.cv_rms_m * 1e6:.3g} um; the error estimated from the CV RMS beyond the "
+                  f"measurement noise (sqrt(CV^2 - noise^2) with the noise {self.noise_m * 1e6:.3g} um from the "
+                  f"sample variances, the fold fits' extra variance exchanged for the full fit's) is "
+                  f"{e_s * 1e6:.3g} um against {e_b * 1e6:.3g} um at order {best.order} (CV RMS "
+                  f"{best.cv_rms_m * 1e6:.3g} um); {remedy}")
+        return bool(hi <= USABLE_RATIO), f"order {s.order}: {head}. {detail}"
 
     def stats_of(self, order: int | None = None) -> OrderStats:
         """The statistics of ``order`` (default the chosen one)."""
@@ -512,6 +525,10 @@ def fit_calibration(
     hi = _capped_top(n_sel, lo, hi, options.folds, options.capping())
 
     variance = fit_variance(data, sel.keep, options.weights)
+    weights_note = ""
+    if options.weights != "none" and variance is None:  # fell back to unweighted: said and recorded
+        weights_note = f"{options.weights} asked; " + ("no sample variances" if data.variance is None else
+                                                       "too few points with sample variances for the light model")
 
     def weights_of(mask: NDArray[np.bool_]) -> NDArray | None:
         return _weights(variance, mask)
@@ -633,6 +650,7 @@ def fit_calibration(
         orders_note=note,
         cv_not_scored=cv.not_scored,
         fit_weights=w_keep,
+        weights_note=weights_note,
         cv_train_points=float(np.mean([len(f.train) for f in fold_sel])),
         noise_m=noise_rms_m(None if data.variance is None else data.variance[keep], data.vx[keep], data.vy[keep],
                             data.gx[keep], data.gy[keep]),

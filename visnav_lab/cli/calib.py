@@ -129,6 +129,8 @@ def describe_fit(result, out) -> list[str]:
     if result.options.order is not None:  # a forced order: say plainly whether it is usable
         ok, verdict = result.order_verdict()
         lines.insert(2, ("" if ok else "warning: ") + verdict)
+    if result.weights_note:  # the asked weights fell back to none: one line says so
+        lines.insert(1, f"warning: weights none: {result.weights_note} (the fit is unweighted)")
     estimate = out / "rig_estimate.json"
     if estimate.exists():
         lines += describe_rig_estimate(json.loads(estimate.read_text(encoding="utf-8")))

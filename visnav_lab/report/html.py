@@ -57,17 +57,30 @@ def rule_text(result: FitResult) -> str:
 
 
 def remedy_html(result: FitResult) -> str:
-    """The chosen order's roughness remedy and, for a forced order, whether it is usable (said plainly)."""
-    ok, verdict = result.order_verdict()
+    """The chosen order's roughness remedy and, for a forced order, the verdict's detail (its decision is the
+    summary's first line, ``verdict_banner``)."""
     s = result.stats_of()
     text = (f"roughness penalty at order {s.order}: &mu; = {fmt_sig(s.roughness, 3)} chosen by cross-validation "
             f"from {esc(', '.join(f'{m:g}' for m in result.options.roughness_grid))} (0 = none), "
             f"{fmt_sig(s.effective_dof, 3)} effective degrees of freedom per axis of {fmt_int(s.n_coeffs)}")
     if result.options.order is None:
         return f"<li>{text}</li>"
+    ok, verdict = result.order_verdict()
+    detail = verdict.split(". Detail: ", 1)[1] if ". Detail: " in verdict else ""
+    return f"<li>{text}; --order {s.order}, the verdict's detail: {esc(detail)}</li>"
+
+
+def verdict_banner(result: FitResult) -> str:
+    """For a forced order, the verdict's decision where a reader sees it first (above the summary's list):
+    the verdict's own words up to its detail (``FitResult.order_verdict``); empty for ``--order auto``."""
+    if result.options.order is None:
+        return ""
+    ok, verdict = result.order_verdict()
+    decision = verdict.split(". Detail: ", 1)[0].split(": ", 1)[1]
+    look = ("border: 2px solid #a00; background: #fff4f4; padding: 0.5em 0.8em" if not ok else
+            "border: 1px solid #d8dde8; background: #f4f6fa; padding: 0.5em 0.8em")  # page.py's .missing colours
     cls = "" if ok else ' class="warning"'
-    said = esc(verdict.split(": ", 1)[1])  # the verdict's own words (what was compared: FitResult.order_verdict)
-    return f"<li{cls}>{text}; <b>--order {s.order}: {said}</b></li>"
+    return f'<p id="verdict"{cls} style="{look}"><b>--order {result.chosen_order}: {esc(decision)}</b></p>\n'
 
 
 OTSU_RULE = re.compile(r"Otsu split of log10\(sum\): dark mean (\S+), lit mean (\S+), between-class share (\S+)")
@@ -98,6 +111,13 @@ def _self_calibration(doc: Mapping[str, Any] | None) -> str:
     return f"<li>{text} (rig_estimate.json)</li>"
 
 
+def _weights_fallback(result: FitResult) -> str:
+    """The summary line when the asked weights fell back to none (``FitResult.weights_note``), else empty."""
+    if not result.weights_note:
+        return ""
+    return f'<li class="warning"><b>weights: none ({esc(result.weights_note)}; the fit is unweighted)</b></li>\n'
+
+
 def _summary(result: FitResult, report: dict[str, Any], rig_estimate: Mapping[str, Any] | None = None) -> str:
     sel = result.selection
     row = chosen_stats(report)
@@ -119,7 +139,7 @@ def _summary(result: FitResult, report: dict[str, Any], rig_estimate: Mapping[st
     std_xy = S.combined(row["fit_std_x_m"], row["fit_std_y_m"])
     cv_xy = S.combined(row["cv_rms_x_m"], row["cv_rms_y_m"])
     return f"""<h2>Summary</h2>
-<ul>
+{verdict_banner(result)}<ul>
 <li>points: {fmt_int(report['n_points_total'])} total, {fmt_int(report['n_points_used'])} used</li>
 <li>dropped:<ul>{dropped}</ul></li>
 <li>light threshold: sum &lt; {esc(fmt_sig(sel.sum_threshold, 4))} is dark ({threshold_rule_html(sel.threshold_rule)})</li>
@@ -134,7 +154,7 @@ def _summary(result: FitResult, report: dict[str, Any], rig_estimate: Mapping[st
 <li>the paper (Alonso et al., see Reference below), order {ref['order']}: {T(S.FIT_STD_X)} {ref['std_x_um']} µm,
  {T(S.FIT_STD_Y)} {ref['std_y_um']} µm (in its words {S.paper_quote(S.FIT_STD_X, "the standard deviation of the x errors")}
  and {S.paper_quote(S.FIT_STD_Y, "of the y errors")})</li>
-{_self_calibration(rig_estimate)}
+{_weights_fallback(result)}{_self_calibration(rig_estimate)}
 </ul>
 <p>Residual r = ideal minus calibrated focal-plane position, in µm. Statistic names as defined in
 docs/statistics.md of visnav-lab: {T(S.FIT_STD_X)} / {T(S.FIT_STD_Y)} over the points used in the fit,

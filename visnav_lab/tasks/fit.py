@@ -73,7 +73,8 @@ def write_calibration(path: Path, result: FitResult, session_path: Path, rig_tex
             "ridge_rel": result.options.ridge_rel,
             "ridge": result.ridge,
             "auto_rule": result.auto_rule,
-            "weights": result.options.weights,
+            "weights": result.weights_used,
+            **({"weights_note": result.weights_note} if result.weights_note else {}),
             "remedy": remedy_doc(result),
             "selection": result.selection.summary(),
             "statistics": report,
@@ -171,10 +172,14 @@ def finish_result_dir(tmp: Path, out: Path, shown: str | Path, write: Callable[[
 
 
 def fit_options_doc(result: FitResult) -> dict[str, Any]:
-    """``fit_options.json``: the options asked for, and the order range actually fitted (and why)."""
+    """``fit_options.json``: the options asked for, the order range actually fitted (and why), and the weights
+    used (``weights`` "none" with a ``weights_note`` when the asked ones fell back: no sample variances)."""
     doc: dict[str, Any] = dict(result.options.__dict__)
     doc["orders_fitted"] = [result.orders[0], result.orders[-1]]
     doc["orders_note"] = result.orders_note
+    if result.weights_note:  # the weights asked for fell back: record what was used, and why
+        doc["weights"] = result.weights_used
+        doc["weights_note"] = result.weights_note
     return doc
 
 
