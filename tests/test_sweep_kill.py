@@ -9,7 +9,7 @@ start-up (a seeded fraction of the previous run's time to its first point: impor
 copy of the file, the open), before the run's first point; one that the load let reach a point is
 repeated with half the delay.  A run that aborts on its own because a loaded machine made the
 virtual lab miss its 0.1 s reply timeout (``DeviceTimeout``, exit 3) is checked like a kill and
-the kill is made again (at most MAX_ABORTS times).  VISNAV_KILL_STRESS=N runs N kills instead of
+the kill is made again (at most MAX_ABORTS, 1, such runs in a test).  VISNAV_KILL_STRESS=N runs N kills instead of
 6 (N > 10 on a finer grid, so the sweep outlasts the kills; e.g. VISNAV_KILL_STRESS=30).
 """
 
@@ -35,7 +35,9 @@ STEP = 4.0 if KILLS <= 10 else 2.0  # stress mode: a longer sweep, so it outlast
 MAX_FURTHER = 12  # a mid-sweep kill waits for 0..MAX_FURTHER points after the run's first
 TIMEOUT_S = 90.0  # for a run's first point, or the next points: seconds at worst on a loaded machine
 POLL_S = 0.05  # between this process's reads of the file being written (each takes ~30 ms of a core)
-MAX_ABORTS = 5  # runs a loaded machine may abort (DeviceTimeout: the virtual lab's reply came late)
+MAX_ABORTS = 1  # runs a loaded machine may abort in one test (DeviceTimeout: the virtual lab's reply came
+# late; 0 of 30 runs at load 10 since the emulator's 10 ms poll): more would let a sweep that aborts now and
+# then pass (a reviewer's 1 % injected DeviceTimeout per point aborted 3 runs and passed with 5 allowed)
 LOAD_ABORT = re.compile(r"sweep aborted \(DeviceTimeout: ")
 RIG = f"""
 [geometry]
@@ -174,15 +176,15 @@ def check_after_kill(out, err: str, at_least: int):
     return s
 
 
-def complete(cmd: list[str], out) -> subprocess.CompletedProcess:
-    """Run ``cmd`` (a resume) to the end, again after a run a loaded machine aborted; each abort
-    keeps every point (it lets nothing be recorded twice)."""
-    for _ in range(MAX_ABORTS + 1):
+def complete(cmd: list[str], out, allowed: int = MAX_ABORTS) -> subprocess.CompletedProcess:
+    """Run ``cmd`` (a resume) to the end, again after a run a loaded machine aborted (``allowed`` such
+    runs); each abort keeps every point (it lets nothing be recorded twice)."""
+    for _ in range(allowed + 1):
         done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
         if not load_abort(done.returncode, done.stderr):
             return done
         check_after_kill(out, done.stderr, 0)
-    pytest.fail(f"{MAX_ABORTS + 1} runs aborted with DeviceTimeout: {done.stderr[-800:]}")
+    pytest.fail(f"{allowed + 1} runs aborted with DeviceTimeout: {done.stderr[-800:]}")
 
 
 def test_sigkill_at_random_moments_loses_nothing_reported(tmp_path):
@@ -249,7 +251,7 @@ def test_sigkill_at_random_moments_loses_nothing_reported(tmp_path):
     assert mid_kills == KILLS - STARTUP_KILLS and startup_landed == STARTUP_KILLS
     assert seen_growth >= min(3, mid_kills)  # every mid-sweep kill landed mid-sweep, and resuming made progress
     # the rest at 400x: only the kills need a pace at which they land mid-sweep
-    done = complete(sweep_cmd(rig_path, out, True, 400), out)
+    done = complete(sweep_cmd(rig_path, out, True, 400), out, MAX_ABORTS - aborts)
     assert done.returncode == 0, done.stderr[-800:]
     final = read_session(out)
     assert final.attrs["status"] == "complete"
@@ -266,14 +268,14 @@ def test_sigint_aborts_cleanly_and_prints_the_resume_command(tmp_path):
     rig_path.write_text(SIGINT_RIG)
     out = tmp_path / "s.h5"
     sweep = Sweep(sweep_cmd(rig_path, out, False))
-    for _ in range(MAX_ABORTS):
+    for _ in range(MAX_ABORTS + 1):
         try:
             sweep.wait_reported(5, "the SIGINT")  # at the report of point 5 or more (every 5 %): mid-sweep
             break
         except LoadAbort:  # a loaded machine made it abort: interrupt the resumed run instead
             sweep = Sweep(sweep_cmd(rig_path, out, out.exists()))
     else:
-        pytest.fail(f"{MAX_ABORTS} runs aborted with DeviceTimeout: {sweep.stderr()[-800:]}")
+        pytest.fail(f"{MAX_ABORTS + 1} runs aborted with DeviceTimeout: {sweep.stderr()[-800:]}")
     assert read_session(out).n_points >= 5  # another process reads it while the sweep writes it
     sweep.proc.send_signal(signal.SIGINT)
     err = sweep.wait()
