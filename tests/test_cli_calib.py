@@ -403,8 +403,8 @@ def test_a_session_without_sample_variances_cannot_tell_and_records_the_weights_
     (a ratio of CV RMS values: paper_2deg's order 20 read 1.43x "usable", 2.33x true) says it CANNOT TELL
     and is not ok; the default light weights fall back to none, and fit_options.json, calibration.h5 and the
     report record "none" with the reason, with one warning line on stdout."""
-    from visnav_lab.cli.calib import describe_fit
     from visnav_lab.calib.fit import FitOptions
+    from visnav_lab.cli.calib import describe_fit
     from visnav_lab.tasks.fit import fit_session
 
     src = ROOT / "fixtures/sessions/paper_2deg.csv"
