@@ -179,11 +179,6 @@ class FitResult:
         """The weights the fit used: ``options.weights``, or "none" when they fell back (``weights_note``)."""
         return "none" if self.weights_note else self.options.weights
 
-    def excess_m(self, s: OrderStats) -> float:
-        """``s``'s CV RMS in excess of the measurement noise, sqrt(max(CV^2 - noise^2, 0)) (NaN: noise unknown):
-        the error of the folds' fits at the nodes they did not see."""
-        return math.sqrt(max(s.cv_rms_m**2 - self.noise_m**2, 0.0)) if np.isfinite(self.noise_m) else math.nan
-
     def error_estimate_m(self, s: OrderStats) -> tuple[float, float]:
         """The error of the full fit at ``s``'s order estimated from the cross-validation, and its standard
         error over the folds (NaN, NaN: noise unknown).
