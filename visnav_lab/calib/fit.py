@@ -225,7 +225,13 @@ class FitResult:
 
     def order_verdict(self, order: int | None = None) -> tuple[bool, str]:
         """Whether ``order``'s error is within ``USABLE_RATIO`` (2x) of the best order's, and the sentence that
-        says so: the decision first, then what was compared and how sure it is.
+        says so: ``order N: DECISION. Detail: DETAIL`` (``verdict_parts``)."""
+        ok, decision, detail = self.verdict_parts(order)
+        return ok, f"order {self.stats_of(order).order}: {decision}. Detail: {detail}"
+
+    def verdict_parts(self, order: int | None = None) -> tuple[bool, str, str]:
+        """``order_verdict``'s decision and its detail apart (the report shows them in two places): the
+        decision first, then what was compared and how sure it is.
 
         A CV RMS contains the noise of the held-out points (~2.5 um on the paper grid) whatever the fit, so
         a ratio of CV RMS values calls truncation-limited orders usable; the verdict compares the full fit's
@@ -246,11 +252,10 @@ class FitResult:
             why = ("the session has no sample variances, so the measurement noise is unknown"
                    if not np.isfinite(self.noise_m) else
                    f"every order's CV RMS is within the measurement noise ({self.noise_m * 1e6:.3g} um)")
-            text = (f"order {s.order}: CANNOT TELL WHETHER ORDER {s.order} IS USABLE - {why}, and a ratio of "
-                    f"CV RMS values ({span} the best order's, order {best.order}) understates the fit's error; use "
-                    f"--order auto. Detail: CV RMS {s.cv_rms_m * 1e6:.3g} um against {best.cv_rms_m * 1e6:.3g} um "
-                    f"at order {best.order}; {remedy}")
-            return False, text
+            decision = (f"CANNOT TELL WHETHER ORDER {s.order} IS USABLE - {why}, and a ratio of CV RMS values "
+                        f"({span} the best order's, order {best.order}) understates the fit's error; use --order auto")
+            return False, decision, (f"CV RMS {s.cv_rms_m * 1e6:.3g} um against {best.cv_rms_m * 1e6:.3g} um "
+                                     f"at order {best.order}; {remedy}")
         e_s, e_b = self.error_estimate_m(s)[0], self.error_estimate_m(best)[0]
         if ratio > USABLE_RATIO:
             head = f"NOT USABLE AS ASKED - {span} the best order's error beyond the noise; {advice}"
@@ -259,12 +264,12 @@ class FitResult:
                     f"range reaches past {USABLE_RATIO:g} x; {advice}")
         else:
             head = f"usable - {span} the best order's error beyond the noise, within {USABLE_RATIO:g} x"
-        detail = (f"Detail: CV RMS {s.cv_rms_m * 1e6:.3g} um; the error estimated from the CV RMS beyond the "
+        detail = (f"CV RMS {s.cv_rms_m * 1e6:.3g} um; the error estimated from the CV RMS beyond the "
                   f"measurement noise (sqrt(CV^2 - noise^2) with the noise {self.noise_m * 1e6:.3g} um from the "
                   f"sample variances, the fold fits' extra variance exchanged for the full fit's) is "
                   f"{e_s * 1e6:.3g} um against {e_b * 1e6:.3g} um at order {best.order} (CV RMS "
                   f"{best.cv_rms_m * 1e6:.3g} um); {remedy}")
-        return bool(hi <= USABLE_RATIO), f"order {s.order}: {head}. {detail}"
+        return bool(hi <= USABLE_RATIO), head, detail
 
     def stats_of(self, order: int | None = None) -> OrderStats:
         """The statistics of ``order`` (default the chosen one)."""

@@ -65,8 +65,7 @@ def remedy_html(result: FitResult) -> str:
             f"{fmt_sig(s.effective_dof, 3)} effective degrees of freedom per axis of {fmt_int(s.n_coeffs)}")
     if result.options.order is None:
         return f"<li>{text}</li>"
-    ok, verdict = result.order_verdict()
-    detail = verdict.split(". Detail: ", 1)[1] if ". Detail: " in verdict else ""
+    _, _, detail = result.verdict_parts()
     return f"<li>{text}; --order {s.order}, the verdict's detail: {esc(detail)}</li>"
 
 
@@ -75,8 +74,7 @@ def verdict_banner(result: FitResult) -> str:
     the verdict's own words up to its detail (``FitResult.order_verdict``); empty for ``--order auto``."""
     if result.options.order is None:
         return ""
-    ok, verdict = result.order_verdict()
-    decision = verdict.split(". Detail: ", 1)[0].split(": ", 1)[1]
+    ok, decision, _ = result.verdict_parts()
     look = ("border: 2px solid #a00; background: #fff4f4; padding: 0.5em 0.8em" if not ok else
             "border: 1px solid #d8dde8; background: #f4f6fa; padding: 0.5em 0.8em")  # page.py's .missing colours
     cls = "" if ok else ' class="warning"'
