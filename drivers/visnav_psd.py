@@ -134,6 +134,13 @@ class VisnavPsd(Instrument):
         self._tag = self._tag % 99999 + 1
         return self._tag
 
+    def _tag_for(self, text: str) -> int:
+        """The next tag for ``text``; a START's marks where fresh samples begin (``_fresh_after``)."""
+        tag = self._next_tag()
+        if text == "START":
+            self._fresh_after = f"@{tag} "
+        return tag
+
     def _write(self, data: bytes, command: str) -> None:
         """Write one request (the transport reconnects a vanished port, termios.error included)."""
         self.transport.write(data, command=command)
@@ -178,10 +185,7 @@ class VisnavPsd(Instrument):
         this only for commands that may run twice (queries, ``START``).  Other ``ERR`` replies raise
         DeviceErrorReply, as ``command`` does.
         """
-        tags = [self._next_tag() for _ in texts]
-        for text, tag in zip(texts, tags):
-            if text == "START":
-                self._fresh_after = f"@{tag} "
+        tags = [self._tag_for(t) for t in texts]
         label = "; ".join(texts)
         replies: dict[int, str] = {}
         try:
@@ -218,9 +222,7 @@ class VisnavPsd(Instrument):
         for attempt in range(self.retries + 1):
             if attempt:
                 self.recoveries["command retried"] += 1
-            tag = self._next_tag()
-            if text == "START":
-                self._fresh_after = f"@{tag} "
+            tag = self._tag_for(text)
             try:
                 self._write(format_command(text, tag), text)
                 reply = self._await_reply(tag, time.monotonic() + self.timeout_s, text)

@@ -41,10 +41,10 @@ def _rig(order: str = "serpentine", r0=-10.0, r1=10.0, p0=-10.0, p1=10.0, step=5
     return parse_rig(_RIG.format(order=order, r0=r0, r1=r1, p0=p0, p1=p1, step=step), f"<bench {order}>")
 
 
-def _timed_sweep(rig, time_scale: float) -> float:
+def _timed_sweep(rig, time_scale: float, psd: str | None = None) -> float:
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        out = run_sweep(rig, Path(d) / "s.h5", SweepOptions(emulate=True, time_scale=time_scale),
+        out = run_sweep(rig, Path(d) / "s.h5", SweepOptions(emulate=True, time_scale=time_scale, psd=psd),
                         handle_signals=False)
         wall = time.perf_counter() - t0
     if out.status != "complete":
@@ -93,12 +93,7 @@ def bench_visnav_overhead() -> dict:
     plan = build_plan(rig)
     e = estimate(plan)
     baseline = e.motion_s + e.settle_s + e.integration_s
-    with tempfile.TemporaryDirectory() as d:
-        t0 = time.perf_counter()
-        out = run_sweep(rig, Path(d) / "s.h5", SweepOptions(emulate=True, psd="visnav"), handle_signals=False)
-        wall = time.perf_counter() - t0
-    if out.status != "complete":
-        raise RuntimeError(f"benchmark sweep aborted: {out.reason}")
+    wall = _timed_sweep(rig, 1.0, psd="visnav")
     return {
         "points": len(plan),
         "beacons": len(plan.beacons),

@@ -93,7 +93,7 @@ def describe_calibration(model: CalibrationModel, path: str) -> list[str]:
 
 def _domain_text(model: CalibrationModel, hull: np.ndarray) -> str:
     """How ``in_domain`` decides (``model.Domain``): within reach of a fitted point, inside their hull."""
-    dom = getattr(model, "domain", None)
+    dom = model.domain
     if dom is None:
         return f"(convex hull of {len(hull)} vertices, area {hull_area(hull):.3g}; no fitted points stored)"
     from visnav_lab.calib.model import DOMAIN_REACH

@@ -212,7 +212,7 @@ def _place_labels(ax, points: Sequence[tuple[float, float]], labels: Sequence[st
     frame = (axbox.x0, axbox.y0, axbox.x1, axbox.y1)
     offsets = [(dx * r, dy * r) for r in LABEL_RADII for dx, dy in LABEL_DIRECTIONS]
     for k in np.argsort([-y for _, y in disp]):  # top first
-        best: tuple[float, tuple[float, float]] | None = None
+        best: tuple[float, tuple[float, float], tuple[float, ...]] | None = None
         for dx, dy in offsets:
             t = _label(ax, labels[k], points[k], colours[k], dx, dy, leader=False)
             bb = t.get_window_extent(renderer)  # the text alone, not its leader line
@@ -221,15 +221,12 @@ def _place_labels(ax, points: Sequence[tuple[float, float]], labels: Sequence[st
             cost = (_area(box) - _intersection(box, frame)
                     + sum(_intersection(box, o) for o in taken) + sum(_intersection(box, m) for m in marks))
             if best is None or cost < best[0]:
-                best = (cost, (dx, dy))
+                best = (cost, (dx, dy), box)
             if cost == 0:
                 break
         assert best is not None
-        t = _label(ax, labels[k], points[k], colours[k], *best[1], leader=False)
-        bb = t.get_window_extent(renderer)
-        t.remove()
         _label(ax, labels[k], points[k], colours[k], *best[1])
-        taken.append((bb.x0 - 1, bb.y0 - 1, bb.x1 + 1, bb.y1 + 1))
+        taken.append(best[2])
 
 
 def _label(ax, text: str, point: tuple[float, float], colour: str, dx: float, dy: float, *, leader: bool = True):

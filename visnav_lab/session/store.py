@@ -27,7 +27,7 @@ import numpy as np
 
 from visnav_lab import __version__
 from visnav_lab.errors import VisnavError
-from visnav_lab.files import is_disk_full, sha256_text
+from visnav_lab.files import atomic_write, is_disk_full, sha256_text
 from visnav_lab.rig import Rig, parse_recorded_rig
 from visnav_lab.session.hdf5_flags import superblock, unflagged_copy
 from visnav_lab.session.lock import writer_alive
@@ -234,8 +234,6 @@ class SessionWriter:
         The only disk writes are ``write_image``'s (a full disk: ``ImageDiskFull``) and
         ``atomic_write``'s rename (which turns any disk-full or other OSError into a VisnavError
         naming ``path``); ``file_image`` works in memory."""
-        from visnav_lab.files import atomic_write
-
         try:
             with atomic_write(self.path) as tmp:
                 write_image(tmp, file_image(self._file), "the session")

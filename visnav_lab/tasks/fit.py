@@ -52,12 +52,8 @@ def session_provenance(session, command: list[str] | None, options: dict[str, An
 
 
 def write_calibration(path: Path, result: FitResult, session_path: Path, rig_text: str,
-                      report: dict[str, Any] | None = None) -> Path:
-    """calibration.h5 of ``result``; ``report`` is its order report (``order_report``), computed if not given."""
-    if report is None:
-        from visnav_lab.report.order_report import order_report
-
-        report = order_report(result, session_path.name)
+                      report: dict[str, Any]) -> Path:
+    """calibration.h5 of ``result``; ``report`` is its order report (``order_report``)."""
     return save_calibration(
         path,
         models=result.coefficients,
@@ -177,8 +173,8 @@ def fit_options_doc(result: FitResult) -> dict[str, Any]:
     doc: dict[str, Any] = dict(result.options.__dict__)
     doc["orders_fitted"] = [result.orders[0], result.orders[-1]]
     doc["orders_note"] = result.orders_note
-    if result.weights_note:  # the weights asked for fell back: record what was used, and why
-        doc["weights"] = result.weights_used
+    doc["weights"] = result.weights_used
+    if result.weights_note:  # the weights asked for fell back: why
         doc["weights_note"] = result.weights_note
     return doc
 
