@@ -180,7 +180,7 @@ def test_pose_csv_against_the_session_encoders(pose_run):
     assert all(r["roll_est_deg"] == "" and r["chi2_att"] == "" and int(r["n_beacons"]) < 4 for r in unsolved)
     # chi2_att = e^T P^-1 e is at least each angle's own (e_i / sigma_i)^2 (the Mahalanobis distance bounds
     # every marginal one), and the rows inside 14.16 are the summary's ellipsoid fraction
-    c2 = np.array([float(r["chi2_att"]) for r in ok])
+    c2 = _chi2_att(rows)
     z = np.array([[float(r[f"{a}_err_deg"]) / float(r[f"sig_{a}_deg"]) for a in ("roll", "pitch", "yaw")] for r in ok])
     assert np.all(c2 >= np.max(z**2, axis=1) * (1 - 1e-9))
     assert not np.allclose(c2, np.sum(z**2, axis=1), rtol=1e-3)  # the angles' correlations are used

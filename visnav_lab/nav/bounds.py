@@ -95,6 +95,13 @@ def mahalanobis2(err6: ArrayLike, J: ArrayLike) -> NDArray[np.float64]:
     return np.einsum("...i,...ij,...j->...", e, np.asarray(J, dtype=float), e)
 
 
+def nees(err: ArrayLike, P: ArrayLike) -> NDArray[np.float64]:
+    """e^T P^-1 e (K,) of errors ``err`` (K,n) against their covariances ``P`` (K,n,n), the same units
+    (the squared Mahalanobis distance, the NEES: chi-square with n dof for an honest Gaussian covariance)."""
+    e = np.asarray(err, float)
+    return np.einsum("ki,ki->k", e, np.linalg.solve(np.asarray(P, float), e[..., None])[..., 0])
+
+
 # --- posterior (filtering) bound along a trajectory -----------------------------------------------------------
 # State order of the posterior bound: [attitude error phi (rad), rate w (rad/s), position p (m), velocity v (m/s)].
 _POSE_IDX = np.array([0, 1, 2, 6, 7, 8])  # where the epoch's [phi, p] information goes in the 12-state

@@ -79,11 +79,6 @@ def _mekf_errors(result: Any, truth_idx: np.ndarray, truth: Any, mask: np.ndarra
     return err, result.P[mask][:, sel][:, :, sel]
 
 
-def _nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """NEES per epoch, err^T P^-1 err, of :func:`_mekf_errors`' errors and covariance."""
-    return np.einsum("ki,ki->k", err, np.linalg.solve(P, err[..., None])[..., 0])
-
-
 def _z2(err: np.ndarray, P: np.ndarray) -> np.ndarray:
     """Mean over the epochs of (error / sigma)^2 per axis of attitude, rate, position, velocity (12,)."""
     return np.mean(err**2 / np.diagonal(P, axis1=1, axis2=2), axis=0)
@@ -128,6 +123,7 @@ def _start(name: str, truth: Any, seed: int) -> Any:
 def one_run(scenario_path: str, seed: int, opts: MonteCarloOptions) -> dict[str, Any]:
     """Simulate one seed and run every estimator on it: {estimator: settled statistics, speed, NEES}."""
     from visnav_lab.nav import mekf
+    from visnav_lab.nav.bounds import nees
     from visnav_lab.nav.simulate import simulate
     from visnav_lab.tasks.navigate import (
         _truth_index,
@@ -167,9 +163,9 @@ def one_run(scenario_path: str, seed: int, opts: MonteCarloOptions) -> dict[str,
             mask = (idx >= 0) & (meas.t_s >= meas.t_s[0] + opts.settle_s) & np.isfinite(est.q[:, 0])
             if mask.any():
                 err12, P12 = _mekf_errors(res, idx, truth, mask)
-                nees = _nees(err12, P12)
-                entry["nees_mean_12"] = float(np.mean(nees))
-                entry["_nees_epochs"] = nees  # per settled epoch; aggregated, not kept per run
+                nees_k = nees(err12, P12)
+                entry["nees_mean_12"] = float(np.mean(nees_k))
+                entry["_nees_epochs"] = nees_k  # per settled epoch; aggregated, not kept per run
                 entry["_z2"] = _z2(err12, P12)
         out[name] = entry
     return out

@@ -186,7 +186,6 @@ def _truth_index(truth: Trajectory, t: np.ndarray) -> np.ndarray:
     return np.where(np.abs(tt[k] - t) <= TRUTH_MATCH_S, k, -1)
 
 
-truth_index = _truth_index  # public name (the Monte-Carlo task uses it)
 
 
 @dataclass

@@ -412,10 +412,10 @@ def chi2_3sigma(dof: int = 3) -> float:
 
 
 def attitude_chi2(err: np.ndarray, P: np.ndarray) -> np.ndarray:
-    """e^T P^-1 e (K,) of errors ``err`` (K,n) against their covariances ``P`` (K,n,n), the same units
-    (the squared Mahalanobis distance, the NEES: chi-square with n dof for an honest Gaussian covariance)."""
-    e = np.asarray(err, float)
-    return np.einsum("ki,ki->k", e, np.linalg.solve(np.asarray(P, float), e[..., None])[..., 0])
+    """e^T P^-1 e (K,) of attitude errors against their 3x3 covariances (``bounds.nees``)."""
+    from visnav_lab.nav.bounds import nees
+
+    return nees(err, P)
 
 
 def three_sigma_statistics(z: np.ndarray, chi2_att: np.ndarray) -> dict[str, Any]:
